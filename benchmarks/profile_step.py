@@ -1,0 +1,112 @@
+"""Where a step's time goes: each phase captured in its own CUDA graph and replayed.
+
+    python -m benchmarks.profile_step --device cuda --resolution 35k --grid 50/all --out prof.json
+
+Phases: assemble (element pass + mass + right-hand side), prepare (smoother data and Galerkin
+coarse operators), solve (the V-cycle), and the whole step; plus the coarse CG alone, fused
+(`linalg.FixedIterationCG`) against `warp.optim.linear.cg` at the same iteration count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+
+def _timed(fn, device, repeats):
+    import warp as wp
+
+    fn()  # load modules, warm caches
+    wp.synchronize_device(device)
+    graph = None
+    if device.is_cuda:
+        with wp.ScopedCapture(device=device, force_module_load=True) as cap:
+            fn()
+        graph = cap.graph
+    times = []
+    for _ in range(repeats):
+        wp.synchronize_device(device)
+        t = time.perf_counter()
+        if graph is not None:
+            wp.capture_launch(graph)
+        else:
+            fn()
+        wp.synchronize_device(device)
+        times.append(time.perf_counter() - t)
+    return 1e3 * float(np.median(times))
+
+
+def profile(device_name, resolution, grid, preset, repeats):
+    import warp as wp
+    import warp.optim.linear as wpl
+
+    import gfem_sim
+    from gfem_sim import assembly
+    from gfem_sim.device import prepare_kernels
+    from gfem_sim.scene import load_scene
+
+    dev = gfem_sim.init(device_name)
+    prepare_kernels(dev)
+    scene = load_scene("hanging_sphere", resolution=resolution)
+    model = scene.build_model(dev)
+    solver = scene.make_solver(model, name="multigrid", grid=grid, preset=preset)
+    s0, s1, control = gfem_sim.State(model), gfem_sim.State(model), gfem_sim.Control(model)
+    dt, n = scene.dt, model.node_count
+    for _ in range(3):
+        solver.step(s0, s1, control, dt)
+        s0, s1 = s1, s0
+
+    def assemble():
+        wp.launch(assembly.linearization_point, dim=n, inputs=[s0.positions, solver.v_k, dt, 0.0, 1], outputs=[solver.x_lin, solver.w], device=dev)
+        solver._assemble(solver.x_lin, solver.w, dt * dt, 1.0, control, s0.velocities, dt, 1.0)
+
+    def prepare():
+        solver.linear.prepare(solver.A)
+
+    def solve():
+        solver.dv.zero_()
+        solver.linear.solve(solver.A, solver.b, solver.dv)
+
+    def step():
+        solver._step(s0, s1, control, dt)
+
+    out = {"device": dev.name if dev.is_cuda else "cpu", "tet_count": model.tet_count, "node_count": n, "grid": grid, "preset": preset}
+    for name, fn in (("assemble_ms", assemble), ("prepare_ms", prepare), ("solve_ms", solve), ("step_ms", step)):
+        out[name] = _timed(fn, dev, repeats)
+
+    coarsest = solver.linear.levels[-1]
+    iters = solver.linear.options.coarse_iterations
+    fused = lambda: solver.linear._cg.solve(coarsest.A, coarsest.smoother.dinv, coarsest.b, coarsest.x)  # noqa: E731
+    ref = wpl.cg(coarsest.A, coarsest.b, coarsest.x, tol=0.0, maxiter=iters, check_every=0, use_cuda_graph=False, run=False)
+    out["coarse_unknowns"] = 12 * coarsest.count
+    out["coarse_cg_fused_ms"] = _timed(fused, dev, repeats)
+    out["coarse_cg_warp_ms"] = _timed(lambda: ref(), dev, repeats)
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser()
+    p.add_argument("--device", default="cuda")
+    p.add_argument("--resolutions", default="35k,160k")
+    p.add_argument("--grids", default="50/all,50/1000/all")
+    p.add_argument("--preset", default="paper")
+    p.add_argument("--repeats", type=int, default=200)
+    p.add_argument("--out")
+    args = p.parse_args(argv)
+    rows = []
+    for res in args.resolutions.split(","):
+        for grid in args.grids.split(","):
+            row = profile(args.device, res, grid, args.preset, args.repeats)
+            rows.append(row)
+            print(json.dumps(row), file=sys.stderr, flush=True)
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(rows, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,157 @@
+"""`gfem bench step`: step time of the Galerkin multigrid, with the accuracy it buys.
+
+For each (scene, resolution, grid): the median time of a step (after warm-up; on `cuda` the
+step is a replayed CUDA graph), the volume change after the run, and the error of one step
+against the converged reference from the same state: Newton to convergence with a sparse direct
+solve (or, above `--direct-max-dof` unknowns, with PCG to a relative residual of 1e-10, which is
+as converged but fits the time budget; the JSON says which). Results go to JSON (and a markdown
+table with --markdown).
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["add_parser", "bench_step", "main"]
+
+PAPER_TABLE_1 = {  # RTX 2060, paper Table 1 (frames per second)
+    ("hanging_sphere", 34_900, "50/all"): 118.7,
+    ("armadillo", 160_000, "50/1000/all"): 34.9,
+}
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("bench", help="benchmarks (JSON / markdown)")
+    bsub = p.add_subparsers(dest="bench", required=True)
+    s = bsub.add_parser("step", help="step time and per-step accuracy of the Galerkin multigrid")
+    s.add_argument("--scene", default="hanging_sphere")
+    s.add_argument("--resolutions", default="35k,160k")
+    s.add_argument("--grids", default="50/all,50/1000/all")
+    s.add_argument("--preset", default="paper")
+    s.add_argument("--device", default=None)
+    s.add_argument("--steps", type=int, default=100)
+    s.add_argument("--warmup", type=int, default=5)
+    s.add_argument("--direct-max-dof", type=int, default=30_000)
+    s.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
+    s.add_argument("--out", help="write JSON here")
+    s.add_argument("--markdown", help="write a markdown table here")
+
+
+def _device_name(dev) -> str:
+    if dev.is_cuda:
+        return dev.name
+    return f"cpu ({platform.processor() or platform.machine()})"
+
+
+def _one_step_error(scene, model, solver, state, dt, direct_max_dof):
+    """Relative position error of one step of `solver` against the converged reference step."""
+    from .solver import SolverDirect, SolverImplicit
+    from .linear_solvers import PCGSolver
+    from .state import Control, State
+
+    control = Control(model)
+    if 3 * model.node_count <= direct_max_dof:
+        ref, ref_name = SolverDirect(model), "newton+direct"
+    else:
+        ref = SolverImplicit(model, PCGSolver(model, maxiter=20_000, tol=1e-10), newton_iterations=50, newton_tol=1e-10, line_search=True)
+        ref_name = "newton+pcg(1e-10)"
+    out_ref, out = State(model), State(model)
+    ref.step(state, out_ref, control, dt)
+    solver.step(state, out, control, dt)
+    x0 = state.positions.numpy()
+    d_ref = out_ref.positions.numpy() - x0
+    d = out.positions.numpy() - x0
+    return float(np.linalg.norm(d - d_ref) / max(np.linalg.norm(d_ref), 1e-300)), ref_name
+
+
+def bench_step(scene_name="hanging_sphere", resolutions=("35k", "160k"), grids=("50/all", "50/1000/all"), preset="paper",
+               device=None, steps=100, warmup=5, direct_max_dof=30_000, log=print):
+    import warp as wp
+
+    from .device import init, prepare_kernels
+    from .metrics import volume_change
+    from .scene import load_scene
+    from .state import Control, State
+
+    dev = init(device)
+    prepare_kernels(dev)
+    rows = []
+    for res in resolutions:
+        scene = load_scene(scene_name, resolution=res)
+        model = scene.build_model(device=dev)
+        for grid in grids:
+            t0 = time.perf_counter()
+            solver = scene.make_solver(model, name="multigrid", grid=grid, preset=preset)
+            setup_s = time.perf_counter() - t0
+            s0, s1, control = State(model), State(model), Control(model)
+            times = []
+            for k in range(warmup + steps):
+                wp.synchronize_device(dev)
+                t = time.perf_counter()
+                solver.step(s0, s1, control, scene.dt)
+                wp.synchronize_device(dev)
+                if k >= warmup:
+                    times.append(time.perf_counter() - t)
+                s0, s1 = s1, s0
+            positions = s0.positions.numpy()
+            err, ref_name = _one_step_error(scene, model, solver, s0, scene.dt, direct_max_dof)
+            median_ms = 1e3 * float(np.median(times))
+            row = {
+                "scene": scene.name,
+                "resolution": res,
+                "tet_count": model.tet_count,
+                "node_count": model.node_count,
+                "grid": grid,
+                "preset": preset,
+                "device": _device_name(dev),
+                "steps": steps,
+                "step_ms_median": median_ms,
+                "step_ms_p90": 1e3 * float(np.percentile(times, 90)),
+                "steps_per_s": 1e3 / median_ms,
+                "cuda_graph": bool(solver.use_cuda_graph),
+                "hierarchy_setup_s": setup_s,
+                "volume_change": volume_change(scene.mesh, positions),
+                "simulated_s": steps * scene.dt + warmup * scene.dt,
+                "step_error_vs_converged": err,
+                "reference": ref_name,
+                "finite": bool(np.all(np.isfinite(positions))),
+            }
+            rows.append(row)
+            log(f"[gfem] {scene.name} {model.tet_count} tets {grid}: {median_ms:.3f} ms/step ({row['steps_per_s']:.0f}/s), "
+                f"volume change {100 * row['volume_change']:+.2f} %, step error {err:.2e} vs {ref_name}")
+    return rows
+
+
+def markdown_table(rows) -> str:
+    lines = ["| scene | tets | grid | device | ms/step (median) | steps/s | volume change | one-step error vs converged | paper (RTX 2060) fps |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        paper = next((v for (s, n, g), v in PAPER_TABLE_1.items() if s == r["scene"] and g == r["grid"] and abs(n - r["tet_count"]) < 0.3 * n), None)
+        lines.append(f"| {r['scene']} | {r['tet_count']} | {r['grid']} | {r['device']} | {r['step_ms_median']:.3f} | "
+                     f"{r['steps_per_s']:.0f} | {100 * r['volume_change']:+.2f} % | {r['step_error_vs_converged']:.2e} ({r['reference']}) | "
+                     f"{paper if paper is not None else '-'} |")
+    return "\n".join(lines)
+
+
+def main(args) -> int:
+    log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
+    import contextlib
+
+    with contextlib.redirect_stdout(sys.stderr):
+        rows = bench_step(args.scene, args.resolutions.split(","), args.grids.split(","), args.preset, args.device,
+                          args.steps, args.warmup, args.direct_max_dof, log)
+    if args.out:
+        Path(args.out).write_text(json.dumps(rows, indent=2))
+    if args.markdown:
+        Path(args.markdown).write_text(markdown_table(rows) + "\n")
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        print(markdown_table(rows))
+    return 0

@@ -1,0 +1,83 @@
+"""Material parameters: isotropic hyperelastic models in SI units, validated on construction.
+
+The energy densities themselves live in `elasticity.py` as Warp functions; this module only holds
+what a scene file says about a material and turns it into the Lame parameters the kernels use.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .errors import MaterialError
+
+__all__ = ["MATERIAL_MODELS", "Material", "lame_parameters"]
+
+#: Material model name -> integer id used by the kernels (see `elasticity.psi_derivatives`).
+MATERIAL_MODELS = {"corotated": 0, "stvk": 1, "neohookean": 2}
+
+
+def lame_parameters(youngs_modulus: float, poisson_ratio: float) -> tuple[float, float]:
+    """Lame parameters (mu, lambda) [Pa] of linear elasticity from E [Pa] and nu [-]."""
+    mu = youngs_modulus / (2.0 * (1.0 + poisson_ratio))
+    lam = youngs_modulus * poisson_ratio / ((1.0 + poisson_ratio) * (1.0 - 2.0 * poisson_ratio))
+    return mu, lam
+
+
+@dataclass(frozen=True)
+class Material:
+    """An isotropic hyperelastic material.
+
+    model: one of `MATERIAL_MODELS` ("corotated", "stvk", "neohookean").
+    youngs_modulus: E [Pa], > 0.
+    poisson_ratio: nu [-], in (-1, 0.5).
+    density: rho [kg/m^3], > 0.
+    rayleigh_alpha: mass-proportional damping [1/s], >= 0.
+    rayleigh_beta: stiffness-proportional damping [s], >= 0.
+    """
+
+    model: str = "neohookean"
+    youngs_modulus: float = 1.0e5
+    poisson_ratio: float = 0.45
+    density: float = 1000.0
+    rayleigh_alpha: float = 0.0
+    rayleigh_beta: float = 0.0
+
+    def __post_init__(self):
+        if self.model not in MATERIAL_MODELS:
+            raise MaterialError(f"material.model is {self.model!r}; allowed: {', '.join(MATERIAL_MODELS)}")
+        _check_finite("material.youngs_modulus", self.youngs_modulus)
+        _check_finite("material.poisson_ratio", self.poisson_ratio)
+        _check_finite("material.density", self.density)
+        if self.youngs_modulus <= 0.0:
+            raise MaterialError(f"material.youngs_modulus is {self.youngs_modulus} Pa; it must be > 0")
+        if not -1.0 < self.poisson_ratio < 0.5:
+            raise MaterialError(f"material.poisson_ratio is {self.poisson_ratio}; it must be in (-1, 0.5)")
+        if self.density <= 0.0:
+            raise MaterialError(f"material.density is {self.density} kg/m^3; it must be > 0")
+        for name in ("rayleigh_alpha", "rayleigh_beta"):
+            value = getattr(self, name)
+            _check_finite(f"material.{name}", value)
+            if value < 0.0:
+                raise MaterialError(f"material.{name} is {value}; it must be >= 0")
+
+    @property
+    def model_id(self) -> int:
+        return MATERIAL_MODELS[self.model]
+
+    def kernel_parameters(self) -> tuple[float, float]:
+        """(mu, lambda) [Pa] as the chosen energy needs them.
+
+        Stable Neo-Hookean (Smith et al. 2018, eq. 13 without the log barrier) linearises to
+        mu_lin = mu and lambda_lin = lambda - mu, so lambda is shifted by mu to match linear
+        elasticity at rest; the other two models linearise to (mu, lambda) as they stand.
+        """
+        mu, lam = lame_parameters(self.youngs_modulus, self.poisson_ratio)
+        if self.model == "neohookean":
+            lam = lam + mu
+        return mu, lam
+
+
+def _check_finite(name: str, value) -> None:
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+        raise MaterialError(f"{name} must be a finite number, got {value!r}")

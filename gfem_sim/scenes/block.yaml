@@ -1,0 +1,14 @@
+# A 10 cm x 10 cm x 5 cm block of soft tissue resting on a rigid table (bottom face fixed), its
+# top face at z = 0: the indentation scene (a tool pressed into the top face).
+name: block
+description: Soft-tissue block on a rigid table, top face at z = 0 (indentation scene).
+mesh: {type: box, size: [0.1, 0.1, 0.05], origin: [-0.05, -0.05, -0.05]}
+material: {model: neohookean, youngs_modulus: 1.0e4, poisson_ratio: 0.45, density: 1000.0}
+fixed:
+  - slab: {axis: z, end: min, thickness: 1.0e-6}
+gravity: [0.0, 0.0, -9.81]
+dt: 0.01
+steps: 100
+solver: {name: multigrid, grid: 50/all, preset: paper}
+resolution: 5k
+metrics: [volume_change]

@@ -1,0 +1,329 @@
+"""Time integrators: backward Euler with Newton iterations and a pluggable linear solver.
+
+    solver = SolverGalerkinMG(model, grid="50/all")
+    solver.step(state_0, state_1, control, dt); state_0, state_1 = state_1, state_0
+
+All solvers share `SolverImplicit`: the same assembly (assembly.py), the same Newton loop; they
+differ in the linear solve (multigrid.py, linear_solvers.py). With a fixed number of Newton
+iterations and a device-only linear solver, a step is captured once in a CUDA graph on `cuda`
+and replayed (launch overhead dominates at these sizes). `SolverDirect` iterates Newton to
+convergence with a line search: it is the reference the others are measured against.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from . import assembly
+from .elasticity import evaluate_elements
+from .errors import SolverError
+from .hierarchy import build_hierarchy
+from .linear_solvers import DirectSolver, JacobiSolver, PCGSolver
+from .multigrid import PRESETS, GalerkinMultigrid, MultigridOptions
+from .state import Control, State
+
+__all__ = [
+    "SOLVERS",
+    "SolverDirect",
+    "SolverGalerkinMG",
+    "SolverImplicit",
+    "SolverJacobi",
+    "SolverPCG",
+    "make_solver",
+]
+
+
+class SolverImplicit:
+    """Backward Euler (eq. 3 / eq. 8) with `newton_iterations` Newton iterations per step.
+
+    newton_tol: if set, iterate until max |dv| dt <= newton_tol [m] (at most `newton_iterations`);
+        this needs the host, so such steps are not graph-captured.
+    line_search: backtracking on the incremental potential (reference solves).
+    project_hessian: True clamps element Hessians to SPD (every Newton direction descends, even
+        under inversion); False uses the exact Hessian; "auto" (with line search only) tries the
+        exact Hessian, for quadratic convergence, and falls back to the projected one when its
+        direction does not descend.
+    """
+
+    name = "implicit"
+
+    def __init__(
+        self,
+        model,
+        linear_solver,
+        newton_iterations: int = 1,
+        newton_tol: float | None = None,
+        line_search: bool = False,
+        project_hessian: bool = True,
+        use_cuda_graph: bool = True,
+    ):
+        if newton_iterations < 1:
+            raise SolverError(f"newton_iterations is {newton_iterations}; it must be >= 1")
+        self.model = model
+        self.linear = linear_solver
+        self.newton_iterations = newton_iterations
+        self.newton_tol = newton_tol
+        self.line_search = line_search
+        if project_hessian == "auto" and not line_search:
+            raise SolverError("project_hessian='auto' needs line_search=True (it checks descent on the host)")
+        self.project_hessian = project_hessian
+        self._project = project_hessian is not False
+        n, device = model.node_count, model.device
+        self.A = model.new_system_matrix()
+        """System matrix of the last Newton iteration (BSR, 3x3 blocks)."""
+        self.b = wp.zeros(n, dtype=wp.vec3d, device=device)
+        self.dv = wp.zeros(n, dtype=wp.vec3d, device=device)
+        self.f_int = wp.zeros(n, dtype=wp.vec3d, device=device)
+        self.kw = wp.zeros(n, dtype=wp.vec3d, device=device)
+        self.energy = wp.zeros(1, dtype=wp.float64, device=device)
+        self.x_lin = wp.zeros(n, dtype=wp.vec3d, device=device)
+        self.v_k = wp.zeros(n, dtype=wp.vec3d, device=device)
+        self.w = wp.zeros(n, dtype=wp.vec3d, device=device)
+        self._no_blocks = wp.zeros(0, dtype=wp.mat33d, device=device)
+        self._zeros = wp.zeros(n, dtype=wp.vec3d, device=device)
+        self.use_cuda_graph = bool(use_cuda_graph and device.is_cuda and linear_solver.capturable and newton_tol is None and not line_search)
+        self._graphs = {}
+        self.last_newton_iterations = 0
+
+    # -- one step --------------------------------------------------------------------------------
+    def step(self, state_in: State, state_out: State, control: Control, dt: float) -> None:
+        """Advance state_in by dt [s] into state_out."""
+        if not dt > 0.0:
+            raise SolverError(f"dt is {dt} s; it must be > 0")
+        if self.use_cuda_graph:
+            key = (state_in.positions.ptr, state_out.positions.ptr, id(control), float(dt))
+            graph = self._graphs.get(key)
+            if graph is None:
+                with wp.ScopedCapture(device=self.model.device, force_module_load=True) as capture:
+                    self._step(state_in, state_out, control, dt)
+                graph = self._graphs[key] = capture.graph
+            wp.capture_launch(graph)
+            self.last_newton_iterations = self.newton_iterations
+            return
+        self._step(state_in, state_out, control, dt)
+
+    def _step(self, state_in, state_out, control, dt):
+        model, mat = self.model, self.model.material
+        n, device = model.node_count, model.device
+        wp.launch(assembly.begin_step, dim=n, inputs=[state_in.velocities, model.fixed, control.fixed_velocity], outputs=[self.v_k], device=device)
+        size = _body_size(model)
+        for it in range(self.newton_iterations):
+            wp.launch(
+                assembly.linearization_point,
+                dim=n,
+                inputs=[state_in.positions, self.v_k, dt, mat.rayleigh_beta, int(it == 0)],
+                outputs=[self.x_lin, self.w],
+                device=device,
+            )
+            self._newton_direction(
+                lambda: self._assemble(
+                    self.x_lin, self.w, dt * dt + dt * mat.rayleigh_beta, 1.0 + dt * mat.rayleigh_alpha,
+                    control, state_in.velocities, force_scale=dt, inertia_scale=1.0,
+                )
+            )
+            if self.line_search:
+                self._line_search_velocity(state_in, control, dt)
+            else:
+                wp.launch(assembly.update_velocity, dim=n, inputs=[self.dv], outputs=[self.v_k], device=device)
+            self.last_newton_iterations = it + 1
+            if self.newton_tol is not None:
+                if np.abs(self.dv.numpy()).max() * dt <= self.newton_tol * size:
+                    break
+        wp.launch(assembly.finish_step, dim=n, inputs=[state_in.positions, self.v_k, dt], outputs=[state_out.positions, state_out.velocities], device=device)
+
+    def _newton_direction(self, assemble) -> None:
+        """Assemble and solve A dv = b; with project_hessian="auto", exact Hessian first."""
+        self._project = self.project_hessian is not False
+        if self.project_hessian == "auto":
+            self._project = False
+        assemble()
+        self.dv.zero_()
+        self.linear.prepare(self.A)
+        self.linear.solve(self.A, self.b, self.dv)
+        if self.project_hessian == "auto":
+            # b is minus the gradient of the potential: dv descends iff b . dv > 0.
+            if not float(np.sum(self.b.numpy() * self.dv.numpy())) > 0.0:
+                self._project = True
+                assemble()
+                self.dv.zero_()
+                self.linear.prepare(self.A)
+                self.linear.solve(self.A, self.b, self.dv)
+
+    def _assemble(self, x_lin, w, hessian_scale, mass_scale, control, v_t, force_scale, inertia_scale):
+        model = self.model
+        n, device = model.node_count, model.device
+        self.A.values.zero_()
+        self.f_int.zero_()
+        self.kw.zero_()
+        self.energy.zero_()
+        wp.launch(assembly.add_mass, dim=n, inputs=[model.mass, model.diag_index, mass_scale], outputs=[self.A.values], device=device)
+        self._evaluate(x_lin, w, hessian_scale, self.A.values)
+        wp.launch(
+            assembly.build_rhs,
+            dim=n,
+            inputs=[model.mass, model.fixed, wp.vec3d(*model.gravity), control.external_force, self.f_int, self.kw,
+                    v_t, self.v_k, force_scale, inertia_scale, mass_scale],
+            outputs=[self.b],
+            device=device,
+        )
+
+    def _evaluate(self, x, w, hessian_scale, blocks):
+        model = self.model
+        wp.launch(
+            evaluate_elements,
+            dim=model.tet_count,
+            inputs=[x, w, model.tets, model.dm_inv, model.rest_volume, model.mu, model.lam,
+                    model.material.model_id, int(self._project), hessian_scale,
+                    model.tet_block_index, model.fixed],
+            outputs=[self.energy, self.f_int, self.kw, blocks],
+            device=model.device,
+        )
+
+    def elastic_energy(self, positions: wp.array) -> float:
+        """Elastic energy [J] of the body at `positions`."""
+        self.energy.zero_()
+        self.f_int.zero_()
+        self.kw.zero_()
+        self._evaluate(positions, self._zeros, 0.0, self._no_blocks)
+        return float(self.energy.numpy()[0])
+
+    # -- reference: line search on the incremental potential ----------------------------------
+    def _incremental_potential(self, state_in, control, dt, v: np.ndarray) -> float:
+        """Phi(v) = 1/2 (v - v_t)^T M (v - v_t) + dt alpha/2 v^T M v + E(x_t + dt v) - dt v.(M g + f_ext)."""
+        model = self.model
+        m = model.mass_host[:, None]
+        v_t = state_in.velocities.numpy()
+        x = state_in.positions.numpy() + dt * v
+        self._trial.assign(x)
+        external = m * model.gravity + control.external_force.numpy()
+        dv = v - v_t
+        return (
+            0.5 * np.sum(m * dv * dv)
+            + 0.5 * dt * model.material.rayleigh_alpha * np.sum(m * v * v)
+            + self.elastic_energy(self._trial)
+            - dt * np.sum(v * external)
+        )
+
+    def _line_search_velocity(self, state_in, control, dt):
+        if not hasattr(self, "_trial"):
+            self._trial = wp.zeros_like(self.x_lin)
+        v = self.v_k.numpy()
+        dv = self.dv.numpy()
+        phi0 = self._incremental_potential(state_in, control, dt, v)
+        step = 1.0
+        for _ in range(30):
+            if self._incremental_potential(state_in, control, dt, v + step * dv) <= phi0 + 1e-12 * abs(phi0):
+                break
+            step *= 0.5
+        self.dv.assign(step * dv)
+        self.v_k.assign(v + step * dv)
+
+    # -- static equilibrium -----------------------------------------------------------------------
+    def solve_static(self, state: State, control: Control, tol: float = 1e-10, max_iterations: int = 50) -> dict:
+        """Newton with a backtracking line search on Pi(x) = E(x) - x.(M g + f_ext); moves `state`.
+
+        Converged when the free-node force residual |M g + f_ext - f_int| is below tol times the
+        applied load, or when the Newton step has shrunk to rounding of the positions (1e-13 of the
+        body size): for stiff bodies the residual cannot drop further, since a position rounding
+        error dx already costs K dx of force. Returns {"iterations", "residual", "converged"}.
+        """
+        model = self.model
+        n, device = model.node_count, model.device
+        free = ~model.fixed_mask
+        m = model.mass_host[:, None]
+        load = m * model.gravity + control.external_force.numpy()
+        load_norm = max(np.linalg.norm(load[free]), 1e-300)
+        size = _body_size(model)
+
+        def potential(x_np):
+            self.x_lin.assign(x_np)
+            return self.elastic_energy(self.x_lin) - np.sum(x_np[free] * load[free])
+
+        def assemble():
+            self._assemble(self.x_lin, self._zeros, 1.0, 0.0, control, self._zeros, force_scale=1.0, inertia_scale=0.0)
+
+        saved_mode = self.project_hessian
+        if self.line_search:
+            self.project_hessian = "auto"
+        residual, it = np.inf, 0
+        try:
+            for it in range(1, max_iterations + 1):
+                wp.copy(self.x_lin, state.positions)
+                self._newton_direction(assemble)
+                residual = np.linalg.norm(self.b.numpy()[free]) / load_norm
+                dx = self.dv.numpy()
+                if residual <= tol or np.abs(dx).max() <= 1e-13 * size:
+                    return {"iterations": it - 1, "residual": float(residual), "converged": True}
+                x0 = state.positions.numpy()
+                step = 1.0
+                if self.line_search:
+                    pi0 = potential(x0)
+                    for _ in range(30):
+                        if potential(x0 + step * dx) <= pi0 + 1e-14 * abs(pi0):
+                            break
+                        step *= 0.5
+                wp.launch(assembly.update_positions, dim=n, inputs=[self.dv, step], outputs=[state.positions], device=device)
+        finally:
+            self.project_hessian = saved_mode
+        return {"iterations": it, "residual": float(residual), "converged": False}
+
+
+def _body_size(model) -> float:
+    lo, hi = model.mesh.bounds
+    return float(np.max(hi - lo))
+
+
+class SolverGalerkinMG(SolverImplicit):
+    """The paper's method: Galerkin multigrid linear solves (grid e.g. "50/all", "50/1000/all")."""
+
+    name = "multigrid"
+
+    def __init__(self, model, grid: str = "50/all", options: MultigridOptions | str = "paper", **kwargs):
+        options = PRESETS[options] if isinstance(options, str) else options
+        self.hierarchy = build_hierarchy(model.mesh, model.fixed_mask, model.pattern, grid)
+        super().__init__(model, GalerkinMultigrid(model, self.hierarchy, options), **kwargs)
+
+
+class SolverDirect(SolverImplicit):
+    """Ground truth: Newton to convergence with a sparse direct solve and a line search."""
+
+    name = "direct"
+
+    def __init__(self, model, newton_iterations: int = 50, newton_tol: float = 1e-10, line_search: bool = True,
+                 project_hessian="auto", **kwargs):
+        super().__init__(model, DirectSolver(), newton_iterations=newton_iterations, newton_tol=newton_tol,
+                         line_search=line_search, project_hessian=project_hessian, **kwargs)
+
+
+class SolverPCG(SolverImplicit):
+    """Block-Jacobi PCG at a fixed iteration count (or to `tol`)."""
+
+    name = "pcg"
+
+    def __init__(self, model, iterations: int = 50, tol: float | None = None, **kwargs):
+        super().__init__(model, PCGSolver(model, maxiter=iterations, tol=tol), **kwargs)
+
+
+class SolverJacobi(SolverImplicit):
+    """Damped block-Jacobi sweeps only (no coarse levels): the smoother as a solver."""
+
+    name = "jacobi"
+
+    def __init__(self, model, sweeps: int = 20, **kwargs):
+        super().__init__(model, JacobiSolver(model, sweeps=sweeps), **kwargs)
+
+
+SOLVERS = {
+    "multigrid": SolverGalerkinMG,
+    "direct": SolverDirect,
+    "pcg": SolverPCG,
+    "jacobi": SolverJacobi,
+}
+
+
+def make_solver(name: str, model, **options):
+    """A solver by name (see `SOLVERS`); options go to its constructor."""
+    if name not in SOLVERS:
+        raise SolverError(f"solver is {name!r}; allowed: {', '.join(SOLVERS)}")
+    return SOLVERS[name](model, **options)

@@ -1,0 +1,127 @@
+"""Galerkin multigrid: the coarse operators are U^T A U, and iterated cycles solve A x = b."""
+
+import numpy as np
+import pytest
+import scipy.sparse.linalg as spsl
+import warp as wp
+
+from gfem_sim import Control, Material, State, SolverError, build_model, mesh
+from gfem_sim import assembly
+from gfem_sim.hierarchy import build_hierarchy, parse_grid
+from gfem_sim.linear_solvers import bsr_to_scipy
+from gfem_sim.multigrid import GalerkinMultigrid, MultigridOptions, _bsr_to_dense
+from gfem_sim.solver import SolverGalerkinMG
+
+
+def _system(model, dt=0.01, seed=0):
+    """The first Newton system of a backward-Euler step from a random velocity field."""
+    solver = SolverGalerkinMG(model, grid="4/all")  # only its assembly buffers are used here
+    state, control = State(model), Control(model)
+    rng = np.random.default_rng(seed)
+    state.velocities.assign(0.1 * rng.standard_normal((model.node_count, 3)))
+    n = model.node_count
+    wp.launch(assembly.begin_step, dim=n, inputs=[state.velocities, model.fixed, control.fixed_velocity], outputs=[solver.v_k], device=model.device)
+    wp.launch(assembly.linearization_point, dim=n, inputs=[state.positions, solver.v_k, dt, 0.0, 1], outputs=[solver.x_lin, solver.w], device=model.device)
+    solver._assemble(solver.x_lin, solver.w, dt * dt, 1.0, control, state.velocities, dt, 1.0)
+    return solver.A, solver.b
+
+
+@pytest.fixture(scope="module")
+def sphere_model(device):
+    m = mesh.sphere(0.1, 10)
+    fixed = m.vertices[:, 2] > 0.08
+    return build_model(m, Material("neohookean", 1.0e5, 0.45, 1000.0), fixed, device=device)
+
+
+def _prolongation(hierarchy, node_count):
+    """U_1 (3n x 12k) and the deeper I12 blocks, built densely from their definition (eq. 17-18)."""
+    levels = hierarchy.levels
+    Y = hierarchy.homogeneous
+    U = np.zeros((3 * node_count, 12 * levels[0].count))
+    for i, h in enumerate(levels[0].handle_of):
+        if h >= 0:
+            U[3 * i : 3 * i + 3, 12 * h : 12 * h + 12] = np.kron(Y[i][None, :], np.eye(3))
+    deeper = []
+    for finer, coarse in zip(levels[:-1], levels[1:]):
+        P = np.zeros((12 * finer.count, 12 * coarse.count))
+        for i, h in enumerate(coarse.handle_of):
+            if h >= 0:
+                P[12 * i : 12 * i + 12, 12 * h : 12 * h + 12] = np.eye(12)
+        deeper.append(P)
+    return U, deeper
+
+
+@pytest.mark.parametrize("grid", ["6/all", "3/12/all", "2/5/15/all"])
+def test_galerkin_operators_equal_dense_triple_products(device, grid):
+    m = mesh.box((0.1, 0.1, 0.1), (4, 4, 4))
+    model = build_model(m, Material("corotated", 1.0e5, 0.3, 1000.0), m.vertices[:, 2] < 1e-9, device=device)
+    A, _ = _system(model)
+    mg = GalerkinMultigrid(model, build_hierarchy(m, model.fixed_mask, model.pattern, grid), MultigridOptions(coarse_solver="cholesky"))
+    mg.prepare(A)
+    U, deeper = _prolongation(mg.hierarchy, model.node_count)
+    dense = U.T @ bsr_to_scipy(A).toarray() @ U
+    for k, level in enumerate(mg.levels):
+        if k > 0:
+            dense = deeper[k - 1].T @ dense @ deeper[k - 1]
+        ours = _bsr_to_dense(level.A)
+        scale = np.abs(dense).max()
+        assert np.abs(ours - dense).max() <= 1e-12 * scale, f"level {k + 2}"
+        assert np.abs(ours - ours.T).max() <= 1e-12 * scale, f"level {k + 2} not symmetric"
+        assert np.linalg.eigvalsh(ours).min() >= -1e-10 * scale, f"level {k + 2} not PSD"
+
+
+CASES = [
+    ("20/all", MultigridOptions(smoother="jacobi", pre_sweeps=3, post_sweeps=3, coarse_solver="cholesky"), 0.85),
+    ("20/all", MultigridOptions(smoother="gauss_seidel", pre_sweeps=1, post_sweeps=1, coarse_solver="cholesky"), 0.85),
+    ("20/all", MultigridOptions(smoother="chebyshev", pre_sweeps=3, post_sweeps=3, coarse_solver="cholesky"), 0.8),
+    ("20/100/all", MultigridOptions(smoother="gauss_seidel", pre_sweeps=1, post_sweeps=1, coarse_solver="cg", coarse_iterations=60), 0.85),
+    # The paper's cycle: 3 Jacobi sweeps, no post-smoothing, 20 CG iterations on 50 handles.
+    ("50/all", MultigridOptions(smoother="jacobi", pre_sweeps=3, post_sweeps=0, coarse_solver="cg", coarse_iterations=20), 0.9),
+]
+
+
+@pytest.mark.parametrize("grid,options,bound", CASES, ids=[f"{g}-{o.smoother}-{o.coarse_solver}" for g, o, _ in CASES])
+def test_iterated_cycles_converge_to_the_direct_solution(sphere_model, grid, options, bound):
+    A, b = _system(sphere_model)
+    x_ref = spsl.spsolve(bsr_to_scipy(A).tocsc(), b.numpy().ravel())
+    mg = GalerkinMultigrid(sphere_model, build_hierarchy(sphere_model.mesh, sphere_model.fixed_mask, sphere_model.pattern, grid), options)
+    mg.prepare(A)
+    x = wp.zeros(sphere_model.node_count, dtype=wp.vec3d, device=sphere_model.device)
+    errors = []
+    for _ in range(200):
+        mg.solve(A, b, x)
+        errors.append(np.linalg.norm(x.numpy().ravel() - x_ref) / np.linalg.norm(x_ref))
+        if errors[-1] < 1e-7:
+            break
+    errors = np.array(errors)
+    assert errors[-1] < 1e-6, f"did not reach 1e-6 in {errors.shape[0]} cycles: {errors[-1]:.2e}"
+    # Asymptotic convergence factor per cycle, fitted over the second half of the iterations.
+    half = errors[errors.shape[0] // 2 :]
+    factor = np.exp(np.polyfit(np.arange(half.shape[0]), np.log(half), 1)[0])
+    assert factor < bound, f"convergence factor {factor:.3f} per cycle exceeds {bound}"
+
+
+def test_hierarchy_samples_and_geodesic_assignment(sphere_model):
+    h = build_hierarchy(sphere_model.mesh, sphere_model.fixed_mask, sphere_model.pattern, "8/40/all")
+    first, second = h.levels
+    assert first.count == 40 and second.count == 8
+    assert np.unique(first.sample_nodes).shape[0] == 40
+    assert set(second.sample_nodes) <= set(first.sample_nodes)  # Omega_3 within Omega_2 (eq. 15)
+    free = ~sphere_model.fixed_mask
+    assert np.all(first.handle_of[free] >= 0) and np.all(first.handle_of[~free] == -1)
+    # Each free node belongs to its geodesically nearest sample (Dijkstra over rest edge lengths).
+    from scipy.sparse.csgraph import dijkstra
+
+    d = dijkstra(sphere_model.mesh.node_adjacency, directed=False, indices=first.sample_nodes)
+    nearest = d.argmin(axis=0)
+    assert np.mean(nearest[free] == first.handle_of[free]) > 0.99  # ties may go either way
+    assert np.all(np.isclose(d[first.handle_of[free], np.flatnonzero(free)], d.min(axis=0)[free]))
+
+
+@pytest.mark.parametrize("grid,message", [
+    ("50", "end in '/all'"), ("all", "end in '/all'"), ("x/all", "integers"),
+    ("1000/50/all", "coarser"), ("0/all", ">= 1"), ("5000/all", "coarser"),
+])
+def test_bad_grid_names_the_problem(grid, message):
+    with pytest.raises(SolverError, match=message):
+        parse_grid(grid, node_count=1000)
