@@ -10,9 +10,9 @@ import time
 import warp as wp
 
 import gfem_sim  # noqa: F401  (configures the kernel cache)
-from gfem_sim import assembly, elasticity, linalg, linear_solvers, multigrid, smoothers
+from gfem_sim import assembly, contact, elasticity, fracture, linalg, linear_solvers, multigrid, smoothers
 
-for module in (elasticity, assembly, linalg, smoothers, multigrid, linear_solvers):
+for module in (elasticity, assembly, linalg, smoothers, multigrid, linear_solvers, contact, fracture):
     t = time.perf_counter()
     paths = wp.compile_aot_module(module, arch=90)
     print(f"{module.__name__}: {time.perf_counter() - t:.1f} s -> {[p.name for p in paths]}", file=sys.stderr, flush=True)

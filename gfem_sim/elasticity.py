@@ -23,13 +23,17 @@ singular-vector frame from p_a = V^T g_a, p_b = V^T g_b (see `frame_block`).
 
 import warp as wp
 
+from .edge_energy import edge_energy, edge_second_piola, mat66d, vec6d
+
 __all__ = [
     "MATERIAL_COROTATED",
     "MATERIAL_NEOHOOKEAN",
     "MATERIAL_STVK",
     "deformation_gradient",
     "element_gradients",
+    "element_stress",
     "evaluate_elements",
+    "material_element",
     "psi_derivatives",
     "rotation_variant_svd",
 ]
@@ -194,6 +198,50 @@ def deformation_gradient(x0: wp.vec3d, x1: wp.vec3d, x2: wp.vec3d, x3: wp.vec3d,
     return wp.matrix_from_cols(x1 - x0, x2 - x0, x3 - x0) * dm_inv
 
 
+@wp.func
+def material_element(
+    x0: wp.vec3d, x1: wp.vec3d, x2: wp.vec3d, x3: wp.vec3d, Dinv: wp.mat33d, V0: wp.float64,
+    kind: int, mu: wp.float64, lam: wp.float64, project: int,
+):
+    """Energy [J], forces (4x3) [N] and stiffness blocks (48x3, see `edge_energy`) of an intact tet."""
+    F = deformation_gradient(x0, x1, x2, x3, Dinv)
+    U, s, V = rotation_variant_svd(F)
+    psi, dpsi, H, flip, twist = psi_derivatives(kind, mu, lam, s)
+    if project != 0:
+        H = project_spd(H)
+        zero = wp.float64(0.0)
+        flip = wp.vec3d(wp.max(flip[0], zero), wp.max(flip[1], zero), wp.max(flip[2], zero))
+        twist = wp.vec3d(wp.max(twist[0], zero), wp.max(twist[1], zero), wp.max(twist[2], zero))
+    P = U * wp.diag(dpsi) * wp.transpose(V)
+    g0, g1, g2, g3 = element_gradients(Dinv)
+    g = wp.matrix_from_rows(g0, g1, g2, g3)  # row a = g_a, as a 4x3 matrix
+    p = g * V  # row a = V^T g_a
+    Ut = wp.transpose(U)
+    forces = wp.matrix(shape=(4, 3), dtype=wp.float64)
+    blocks = wp.matrix(shape=(48, 3), dtype=wp.float64)
+    for a in range(4):
+        forces[a] = V0 * (P * g[a])
+        for b in range(4):
+            Kab = V0 * (U * frame_block(H, flip, twist, p[a], p[b]) * Ut)
+            for r in range(3):
+                blocks[12 * a + 3 * b + r] = Kab[r]
+    return V0 * psi, forces, blocks
+
+
+@wp.func
+def damage_mask(e: int, tet_edges: wp.array2d(dtype=wp.int32), damaged: wp.array(dtype=wp.int32)):
+    """(any edge damaged, intact flags of the 6 edges as 1.0 / 0.0)."""
+    intact = vec6d()
+    any_damage = int(0)
+    if damaged.shape[0] > 0:
+        for k in range(6):
+            if damaged[tet_edges[e, k]] != 0:
+                any_damage = 1
+            else:
+                intact[k] = wp.float64(1.0)
+    return any_damage, intact
+
+
 @wp.kernel
 def evaluate_elements(
     x: wp.array(dtype=wp.vec3d),
@@ -208,6 +256,10 @@ def evaluate_elements(
     hessian_scale: wp.float64,
     block_index: wp.array2d(dtype=wp.int32),
     fixed: wp.array(dtype=wp.int32),
+    tet_edges: wp.array2d(dtype=wp.int32),
+    damaged: wp.array(dtype=wp.int32),
+    edge_inv_len2: wp.array(dtype=vec6d),
+    edge_stiffness: wp.array(dtype=mat66d),
     energy: wp.array(dtype=wp.float64),
     f_int: wp.array(dtype=wp.vec3d),
     kw: wp.array(dtype=wp.vec3d),
@@ -219,37 +271,72 @@ def evaluate_elements(
     the right-hand side; pass zeros when unused. blocks: BSR values of the system matrix; the 16
     blocks of tet e go to block_index[e, 4a + b]. Blocks coupling a fixed node to another node are
     left out (Dirichlet rows and columns), a fixed node's own diagonal block is kept. An empty
-    `blocks` array skips the stiffness (energy and force only).
+    `blocks` array skips the stiffness scatter (energy and force only).
+    Fracture: with a non-empty `damaged` (per mesh edge), a tet with a damaged edge uses the
+    edge-strain energy psi* of `edge_energy` (zeta, eq. 2) instead of its material model.
     """
     e = wp.tid()
     t = tets[e]
-    Dinv = dm_inv[e]
-    F = deformation_gradient(x[t[0]], x[t[1]], x[t[2]], x[t[3]], Dinv)
-    U, s, V = rotation_variant_svd(F)
-    psi, dpsi, H, flip, twist = psi_derivatives(material_kind, mu[e], lam[e], s)
-    if project != 0:
-        H = project_spd(H)
-        zero = wp.float64(0.0)
-        flip = wp.vec3d(wp.max(flip[0], zero), wp.max(flip[1], zero), wp.max(flip[2], zero))
-        twist = wp.vec3d(wp.max(twist[0], zero), wp.max(twist[1], zero), wp.max(twist[2], zero))
-
+    x0, x1, x2, x3 = x[t[0]], x[t[1]], x[t[2]], x[t[3]]
     V0 = rest_volume[e]
-    wp.atomic_add(energy, 0, V0 * psi)
-    P = U * wp.diag(dpsi) * wp.transpose(V)
-    g0, g1, g2, g3 = element_gradients(Dinv)
-    g = wp.matrix_from_rows(g0, g1, g2, g3)  # row a = g_a, as a 4x3 matrix
-    p = g * V  # row a = V^T g_a
-    Ut = wp.transpose(U)
-    for a in range(4):
-        wp.atomic_add(f_int, t[a], V0 * (P * g[a]))
+    any_damage, intact = damage_mask(e, tet_edges, damaged)
+    psi = wp.float64(0.0)
+    forces = wp.matrix(shape=(4, 3), dtype=wp.float64)
+    K = wp.matrix(shape=(48, 3), dtype=wp.float64)
+    if any_damage != 0:
+        psi, forces, K, s_edge = edge_energy(x0, x1, x2, x3, edge_inv_len2[e], edge_stiffness[e], intact, V0, project)
+    else:
+        psi, forces, K = material_element(x0, x1, x2, x3, dm_inv[e], V0, material_kind, mu[e], lam[e], project)
 
+    wp.atomic_add(energy, 0, psi)
     have_blocks = blocks.shape[0] > 0
     for a in range(4):
+        wp.atomic_add(f_int, t[a], forces[a])
         kwa = wp.vec3d()
         for b in range(4):
-            Kab = V0 * (U * frame_block(H, flip, twist, p[a], p[b]) * Ut)
+            Kab = wp.matrix_from_rows(K[12 * a + 3 * b], K[12 * a + 3 * b + 1], K[12 * a + 3 * b + 2])
             kwa = kwa + Kab * w[t[b]]
             if have_blocks:
                 if a == b or (fixed[t[a]] == 0 and fixed[t[b]] == 0):
                     wp.atomic_add(blocks, block_index[e, 4 * a + b], hessian_scale * Kab)
         wp.atomic_add(kw, t[a], kwa)
+
+
+@wp.kernel
+def element_stress(
+    x: wp.array(dtype=wp.vec3d),
+    tets: wp.array(dtype=wp.vec4i),
+    dm_inv: wp.array(dtype=wp.mat33d),
+    mu: wp.array(dtype=wp.float64),
+    lam: wp.array(dtype=wp.float64),
+    material_kind: int,
+    tet_edges: wp.array2d(dtype=wp.int32),
+    damaged: wp.array(dtype=wp.int32),
+    edge_inv_len2: wp.array(dtype=vec6d),
+    edge_stiffness: wp.array(dtype=mat66d),
+    stress: wp.array(dtype=wp.mat33d),
+):
+    """Cauchy stress sigma = P F^T / J [Pa] of each tet (of psi* where it is damaged).
+
+    Inverted or nearly collapsed tets (J < 0.05) report zero: their Cauchy stress is meaningless
+    and they are under compression, which never breaks an edge.
+    """
+    e = wp.tid()
+    t = tets[e]
+    x0, x1, x2, x3 = x[t[0]], x[t[1]], x[t[2]], x[t[3]]
+    Dinv = dm_inv[e]
+    F = deformation_gradient(x0, x1, x2, x3, Dinv)
+    J = wp.determinant(F)
+    if J < wp.float64(0.05):
+        stress[e] = wp.mat33d()
+        return
+    any_damage, intact = damage_mask(e, tet_edges, damaged)
+    P = wp.mat33d()
+    if any_damage != 0:
+        psi, forces, K, s_edge = edge_energy(x0, x1, x2, x3, edge_inv_len2[e], edge_stiffness[e], intact, wp.float64(1.0), 0)
+        P = F * edge_second_piola(s_edge, Dinv)
+    else:
+        U, s, V = rotation_variant_svd(F)
+        psi, dpsi, H, flip, twist = psi_derivatives(material_kind, mu[e], lam[e], s)
+        P = U * wp.diag(dpsi) * wp.transpose(V)
+    stress[e] = (P * wp.transpose(F)) / J

@@ -24,11 +24,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sps
-from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.csgraph import connected_components, dijkstra
 
 from .errors import SolverError
 
-__all__ = ["CoarseLevel", "Hierarchy", "build_hierarchy", "furthest_point_samples", "parse_grid"]
+__all__ = ["CoarseLevel", "Hierarchy", "build_hierarchy", "furthest_point_samples", "parse_grid", "rebuild_for_damage"]
 
 
 def parse_grid(grid: str, node_count: int) -> list[int]:
@@ -157,6 +157,19 @@ def _members(handle_of, count):
     return offsets, order.astype(np.int32)
 
 
+def _make_level(count, handle_of, samples, rows, cols) -> CoarseLevel:
+    offsets, c_cols, c_rows, g_off, g_blocks = _coarsen_pattern(rows, cols, handle_of, count)
+    m_off, members = _members(handle_of, count)
+    return CoarseLevel(count, handle_of.astype(np.int32), offsets, c_cols, c_rows, g_off, g_blocks, m_off, members,
+                       np.asarray(samples, dtype=np.int64))
+
+
+def _homogeneous(X: np.ndarray) -> np.ndarray:
+    centre = X.mean(axis=0)
+    size = max(float(np.abs(X - centre).max()), 1e-300)
+    return np.hstack([(X - centre) / size, np.ones((X.shape[0], 1))])
+
+
 def build_hierarchy(mesh, fixed_mask: np.ndarray, pattern, grid: str) -> Hierarchy:
     """Sample handles, assign nodes, and precompute every gather map for `grid`."""
     counts = parse_grid(grid, mesh.node_count)
@@ -164,11 +177,6 @@ def build_hierarchy(mesh, fixed_mask: np.ndarray, pattern, grid: str) -> Hierarc
     if counts and counts[0] > free.shape[0]:
         raise SolverError(f"grid {grid!r}: {counts[0]} handles but only {free.shape[0]} free nodes")
     graph = mesh.node_adjacency
-    X = mesh.vertices
-    centre = X.mean(axis=0)
-    size = max(float(np.abs(X - centre).max()), 1e-300)
-    homogeneous = np.hstack([(X - centre) / size, np.ones((X.shape[0], 1))])
-
     levels = []
     finer_nodes = free  # mesh vertices representing the finer level's unknowns
     rows, cols = pattern.rows, pattern.columns
@@ -177,15 +185,112 @@ def build_hierarchy(mesh, fixed_mask: np.ndarray, pattern, grid: str) -> Hierarc
         samples = furthest_point_samples(graph, count, finer_nodes)
         owner = nearest_sample(graph, samples)  # per mesh vertex
         if finer_handle_vertex is None:
-            handle_of = np.where(fixed_mask, -1, owner).astype(np.int32)
+            handle_of = np.where(fixed_mask, -1, owner)
         else:
-            handle_of = owner[finer_handle_vertex].astype(np.int32)
-        offsets, c_cols, c_rows, g_off, g_blocks = _coarsen_pattern(rows, cols, handle_of, count)
-        m_off, members = _members(handle_of, count)
-        levels.append(
-            CoarseLevel(count, handle_of, offsets, c_cols, c_rows, g_off, g_blocks, m_off, members, samples)
-        )
-        rows, cols = c_rows, c_cols
+            handle_of = owner[finer_handle_vertex]
+        level = _make_level(count, handle_of, samples, rows, cols)
+        levels.append(level)
+        rows, cols = level.rows, level.columns
         finer_nodes = samples
         finer_handle_vertex = samples
-    return Hierarchy(grid=grid, levels=levels, homogeneous=homogeneous)
+    return Hierarchy(grid=grid, levels=levels, homogeneous=_homogeneous(mesh.vertices))
+
+
+# -- cracks: keep coarse handles from gluing the two sides together ------------------------------
+
+
+def _intact_graph(mesh, damaged: np.ndarray) -> sps.csr_matrix:
+    """Node graph over intact edges only, weighted by rest length."""
+    edges = mesh.edges[~damaged]
+    length = np.linalg.norm(mesh.vertices[edges[:, 1]] - mesh.vertices[edges[:, 0]], axis=1)
+    n = mesh.node_count
+    g = sps.coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(n, n))
+    return (g + g.T).tocsr()
+
+
+def _split_by_connectivity(owner: np.ndarray, pairs: np.ndarray, items: np.ndarray, representative):
+    """Split each owner's items into the connected pieces of `pairs` (edges between items).
+
+    owner: (N,) group of each item (-1: none); pairs: (P, 2) item-item edges that hold;
+    items: (N,) ids of candidate sample vertices per item; representative(piece_items) picks a
+    sample vertex for a piece that lost (or never had) its sample.
+    Returns (new owner per item, sample vertex per new group).
+    """
+    N = owner.shape[0]
+    same = (owner[pairs[:, 0]] == owner[pairs[:, 1]]) & (owner[pairs[:, 0]] >= 0)
+    p = pairs[same]
+    g = sps.coo_matrix((np.ones(p.shape[0]), (p[:, 0], p[:, 1])), shape=(N, N))
+    _, label = connected_components(g, directed=False)
+    valid = owner >= 0
+    key = np.where(valid, label, -1)
+    pieces, new_owner_valid = np.unique(key[valid], return_inverse=True)
+    new_owner = np.full(N, -1, dtype=np.int64)
+    new_owner[valid] = new_owner_valid
+    samples = np.empty(pieces.shape[0], dtype=np.int64)
+    order = np.argsort(new_owner[valid], kind="stable")
+    members = np.flatnonzero(valid)[order]
+    starts = np.searchsorted(new_owner[valid][order], np.arange(pieces.shape[0] + 1))
+    for k in range(pieces.shape[0]):
+        samples[k] = representative(members[starts[k]:starts[k + 1]])
+    return new_owner, samples
+
+
+def rebuild_for_damage(hierarchy: Hierarchy, mesh, fixed_mask: np.ndarray, pattern, damaged: np.ndarray) -> Hierarchy:
+    """The same handles, reassigned by geodesic distance over INTACT edges and split where a crack
+    separates a handle's members, on every level.
+
+    A handle whose members lie on both sides of a crack would move both sides with one affine map
+    and glue the crack shut; after this, every handle's members are connected through intact
+    edges. The furthest-point samples are kept (no full rebuild); only pieces that lost their
+    sample get a new one. Nodes with no intact edge left belong to no handle: their rows hold only
+    their mass, which the fine smoother solves exactly. Call it when new edges have broken.
+    """
+    damaged = np.asarray(damaged, bool)
+    graph = _intact_graph(mesh, damaged)
+    edges = mesh.edges[~damaged]
+    degree = np.bincount(edges.ravel(), minlength=mesh.node_count)
+    free = ~fixed_mask & (degree > 0)
+
+    old = hierarchy.levels[0]
+    samples = old.sample_nodes[free[old.sample_nodes]]
+    owner = nearest_sample(graph, samples) if samples.shape[0] else np.full(mesh.node_count, -1)
+    owner = np.where(free, owner, -1)
+    # Free nodes no sample reaches (a fragment that broke off) get a group per fragment.
+    stray = free & (owner < 0)
+    if stray.any():
+        _, frag = connected_components(graph, directed=False)
+        owner[stray] = samples.shape[0] + np.unique(frag[stray], return_inverse=True)[1]
+    sample_of_owner = dict(enumerate(samples.tolist()))
+
+    def keep_sample(piece):
+        o = owner[piece[0]]
+        s = sample_of_owner.get(int(o))
+        return s if s is not None and s in set(piece.tolist()) else int(piece[0])
+
+    handle_of, level_samples = _split_by_connectivity(owner, edges, np.arange(mesh.node_count), keep_sample)
+    levels = [_make_level(level_samples.shape[0], handle_of, level_samples, pattern.rows, pattern.columns)]
+
+    # Deeper levels: group the new finer handles by the kept coarser samples, over intact edges,
+    # then split groups whose handles are not adjacent through intact edges.
+    for old_coarse in hierarchy.levels[1:]:
+        finer = levels[-1]
+        coarse_samples = old_coarse.sample_nodes[free[old_coarse.sample_nodes]]
+        if coarse_samples.shape[0] == 0:
+            coarse_samples = finer.sample_nodes[:1]
+        owner_v = nearest_sample(graph, coarse_samples)
+        owner_h = owner_v[finer.sample_nodes]
+        missing = owner_h < 0
+        owner_h[missing] = coarse_samples.shape[0] + np.arange(int(missing.sum()))
+        hf = finer.handle_of
+        link = (hf[edges[:, 0]] >= 0) & (hf[edges[:, 1]] >= 0) & (hf[edges[:, 0]] != hf[edges[:, 1]])
+        handle_pairs = np.unique(np.sort(np.stack([hf[edges[link, 0]], hf[edges[link, 1]]], axis=1), axis=1), axis=0)
+        coarse_sample_of = dict(enumerate(coarse_samples.tolist()))
+
+        def keep_coarse(piece, owner_h=owner_h, coarse_sample_of=coarse_sample_of, finer=finer):
+            s = coarse_sample_of.get(int(owner_h[piece[0]]))
+            verts = finer.sample_nodes[piece]
+            return s if s is not None and s in set(verts.tolist()) else int(verts[0])
+
+        handle_of_c, samples_c = _split_by_connectivity(owner_h, handle_pairs.reshape(-1, 2), finer.sample_nodes, keep_coarse)
+        levels.append(_make_level(samples_c.shape[0], handle_of_c, samples_c, finer.rows, finer.columns))
+    return Hierarchy(grid=hierarchy.grid, levels=levels, homogeneous=hierarchy.homogeneous)

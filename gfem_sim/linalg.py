@@ -18,6 +18,7 @@ __all__ = [
     "block_inverse_diagonal",
     "chunk_ranges",
     "FixedIterationCG",
+    "count_nonzero",
     "dot",
     "jacobi_sweep",
     "matvec",
@@ -267,6 +268,19 @@ def dot(a: wp.array, b: wp.array, out: wp.array) -> None:
     """out[0] = a . b (out is zeroed first); stays on the device, so it can be graph-captured."""
     out.zero_()
     wp.launch(_dot, dim=a.shape[0], inputs=[a, b], outputs=[out], device=a.device)
+
+
+@wp.kernel
+def _count_nonzero(values: wp.array(dtype=wp.int32), out: wp.array(dtype=wp.int32)):
+    if values[wp.tid()] != 0:
+        wp.atomic_add(out, 0, 1)
+
+
+def count_nonzero(values: wp.array, out: wp.array) -> int:
+    """Number of non-zero entries of an int32 array (reads back one int, not the array)."""
+    out.zero_()
+    wp.launch(_count_nonzero, dim=values.shape[0], inputs=[values], outputs=[out], device=values.device)
+    return int(out.numpy()[0])
 
 
 class FixedIterationCG:

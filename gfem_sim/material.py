@@ -34,6 +34,7 @@ class Material:
     density: rho [kg/m^3], > 0.
     rayleigh_alpha: mass-proportional damping [1/s], >= 0.
     rayleigh_beta: stiffness-proportional damping [s], >= 0.
+    tensile_strength: normal stress at which an edge breaks [Pa], > 0; None: no fracture.
     """
 
     model: str = "neohookean"
@@ -42,6 +43,7 @@ class Material:
     density: float = 1000.0
     rayleigh_alpha: float = 0.0
     rayleigh_beta: float = 0.0
+    tensile_strength: float | None = None
 
     def __post_init__(self):
         if self.model not in MATERIAL_MODELS:
@@ -60,6 +62,10 @@ class Material:
             _check_finite(f"material.{name}", value)
             if value < 0.0:
                 raise MaterialError(f"material.{name} is {value}; it must be >= 0")
+        if self.tensile_strength is not None:
+            _check_finite("material.tensile_strength", self.tensile_strength)
+            if self.tensile_strength <= 0.0:
+                raise MaterialError(f"material.tensile_strength is {self.tensile_strength} Pa; it must be > 0")
 
     @property
     def model_id(self) -> int:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["euler_bernoulli_tip_deflection", "scene_metrics", "tip_deflection", "volume", "volume_change"]
+__all__ = ["euler_bernoulli_tip_deflection", "pieces", "probe_values", "scene_metrics", "tip_deflection", "volume", "volume_change"]
 
 
 def volume(tets: np.ndarray, positions: np.ndarray) -> float:
@@ -34,9 +34,12 @@ def euler_bernoulli_tip_deflection(length, width, height, youngs_modulus, densit
     return q * length**4 / (8.0 * youngs_modulus * inertia)
 
 
-def scene_metrics(scene, positions: np.ndarray) -> dict:
-    """The metrics a scene declares, evaluated at `positions`."""
+def scene_metrics(scene, positions: np.ndarray, damage: np.ndarray | None = None) -> dict:
+    """The metrics a scene declares, evaluated at `positions` (and `damage`, per mesh edge)."""
     out = {}
+    if damage is not None and ("pieces" in scene.metrics or scene.material.tensile_strength is not None):
+        out["pieces"], out["debris_nodes"] = pieces(scene.mesh, damage)
+        out["damaged_edges"] = int(np.count_nonzero(damage))
     if "tip_deflection" in scene.metrics:
         spec = scene.mesh_spec
         out["tip_deflection_m"] = tip_deflection(scene.mesh, positions)
@@ -46,4 +49,40 @@ def scene_metrics(scene, positions: np.ndarray) -> dict:
         )
     if "volume_change" in scene.metrics:
         out["volume_change"] = volume_change(scene.mesh, positions)
+    return out
+
+
+def pieces(mesh, damage: np.ndarray) -> tuple[int, int]:
+    """(pieces, debris nodes) of a fractured body.
+
+    A piece is a connected component of nodes over intact edges that still holds at least one
+    fully intact tet (so it has volume and stiffness); components without one (a few nodes left
+    hanging on a broken edge, or single loose nodes) are debris, counted by their nodes.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    damage = np.asarray(damage) != 0
+    intact = mesh.edges[~damage]
+    n = mesh.node_count
+    graph = coo_matrix((np.ones(intact.shape[0]), (intact[:, 0], intact[:, 1])), shape=(n, n))
+    count, label = connected_components(graph, directed=False)
+    solid = ~damage[mesh.tet_edges].any(axis=1)
+    has_solid = np.zeros(count, bool)
+    has_solid[label[mesh.tets[solid, 0]]] = True
+    return int(has_solid.sum()), int(np.sum(~has_solid[label]))
+
+
+def probe_values(scene, positions: np.ndarray, reaction: np.ndarray) -> dict:
+    """The scene's probes: `force` sums the reaction force [N] on a node set along an axis,
+    `distance` is mean(b) - mean(a) along an axis minus its rest value [m]."""
+    out = {}
+    for name, p in scene.probes.items():
+        axis = p["axis"]
+        if p["kind"] == "force":
+            out[f"{name}_n"] = float(reaction[p["nodes"], axis].sum())
+        else:
+            rest = scene.mesh.vertices
+            now = positions[p["b"], axis].mean() - positions[p["a"], axis].mean()
+            out[f"{name}_m"] = float(now - (rest[p["b"], axis].mean() - rest[p["a"], axis].mean()))
     return out

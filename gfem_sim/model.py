@@ -15,8 +15,9 @@ import scipy.sparse as sps
 import warp as wp
 import warp.sparse as wps
 
+from .edge_energy import edge_stiffness_matrices, mat66d, vec6d
 from .errors import SceneError
-from .material import Material
+from .material import Material, lame_parameters
 from .mesh import TetMesh
 
 __all__ = ["Model", "SparsityPattern", "build_model"]
@@ -87,6 +88,18 @@ class Model:
     """Block slots of each tet, shape (tet_count, 16), int32."""
     diag_index: wp.array = field(repr=False)
     """Diagonal block slot of each node, shape (node_count,), int32."""
+    tet_edges: wp.array = field(repr=False)
+    """Mesh edge index of each tet's 6 edges (mesh.TET_EDGE_PAIRS order), shape (tet_count, 6), int32."""
+    edge_nodes: wp.array = field(repr=False)
+    """End nodes of each mesh edge, shape (edge_count,), vec2i."""
+    edge_inv_len2: wp.array = field(repr=False)
+    """1 / rest length^2 of each tet's edges [1/m^2], shape (tet_count,), vec6d (edge_energy)."""
+    edge_stiffness: wp.array = field(repr=False)
+    """Edge-strain stiffness C of each tet [Pa], shape (tet_count,), mat66d (edge_energy)."""
+    contact_area: wp.array = field(repr=False, default=None)
+    """Surface share A_i of each node for the contact penalty [m^2], shape (node_count,)."""
+    fracture: object = None
+    """FractureModel when the material has a tensile strength (stress-driven fracture), else None."""
 
     @property
     def node_count(self) -> int:
@@ -95,6 +108,10 @@ class Model:
     @property
     def tet_count(self) -> int:
         return self.mesh.tet_count
+
+    @property
+    def edge_count(self) -> int:
+        return int(self.mesh.edges.shape[0])
 
     def new_system_matrix(self) -> wps.BsrMatrix:
         """A zero matrix with this model's block pattern (3x3 float64 blocks)."""
@@ -133,11 +150,13 @@ def build_model(
     fixed_mask: np.ndarray | None = None,
     gravity=(0.0, 0.0, -9.81),
     device=None,
+    fracture_radius: float = 0.0,
 ) -> Model:
     """Move a mesh and its material onto `device` and precompute everything static.
 
     fixed_mask: (node_count,) bool, the Dirichlet nodes (None: none).
     gravity: [m/s^2].
+    fracture_radius: R_d [m] of the stress averaging when the material can fracture.
     """
     device = wp.get_device(device)
     n, m = mesh.node_count, mesh.tet_count
@@ -156,11 +175,13 @@ def build_model(
     np.add.at(mass, t.ravel(), np.repeat(material.density * volume / 4.0, 4))
     mu, lam = material.kernel_parameters()
     pattern = _sparsity_pattern(mesh)
+    # The damaged-tet energy (edge_energy) is StVK written in edge strains: linear Lame parameters.
+    inv_len2, edge_C = edge_stiffness_matrices(X, t, *lame_parameters(material.youngs_modulus, material.poisson_ratio))
 
     def arr(values, dtype):
         return wp.array(values, dtype=dtype, device=device)
 
-    return Model(
+    model = Model(
         mesh=mesh,
         material=material,
         device=device,
@@ -178,5 +199,17 @@ def build_model(
         fixed=arr(fixed_mask.astype(np.int32), wp.int32),
         tet_block_index=arr(pattern.tet_block_index, wp.int32),
         diag_index=arr(pattern.diag_index, wp.int32),
+        tet_edges=arr(mesh.tet_edges.astype(np.int32), wp.int32),
+        edge_nodes=arr(mesh.edges.astype(np.int32), wp.vec2i),
+        edge_inv_len2=arr(inv_len2, vec6d),
+        edge_stiffness=arr(edge_C, mat66d),
     )
+    from .contact import contact_areas
+
+    model.contact_area = arr(contact_areas(mesh), wp.float64)
+    if material.tensile_strength is not None:
+        from .fracture import FractureModel
+
+        model.fracture = FractureModel(model, material.tensile_strength, fracture_radius)
+    return model
 

@@ -43,8 +43,9 @@ from .solver import SOLVERS, make_solver
 __all__ = ["BUILTIN_SCENES", "RESOLUTIONS", "Scene", "builtin_scene_names", "load_scene", "select_nodes"]
 
 RESOLUTIONS = {"5k": 5_000, "35k": 35_000, "160k": 160_000}
-_TOP_KEYS = {"name", "description", "mesh", "material", "fixed", "gravity", "dt", "steps", "solver", "resolution", "metrics", "initial_velocity"}
-_METRICS = {"tip_deflection", "volume_change"}
+_TOP_KEYS = {"name", "description", "mesh", "material", "fixed", "moving", "fracture", "probes", "tools", "gravity", "dt",
+             "steps", "solver", "resolution", "metrics"}
+_METRICS = {"tip_deflection", "volume_change", "pieces"}
 
 
 def builtin_scene_names() -> list[str]:
@@ -70,9 +71,35 @@ class Scene:
     resolution: int
     source: dict = field(repr=False)
     mesh_spec: dict = field(repr=False, default_factory=dict)
+    fixed_velocity: np.ndarray | None = None
+    """Velocity imposed on each Dirichlet node [m/s], (node_count, 3): zero for `fixed`, the
+    region's velocity for `moving` (a clamp pulling, a striker pressing)."""
+    fracture_radius: float = 0.0
+    """R_d [m] of the fracture stress averaging."""
+    tools: list = field(default_factory=list)
+    """Scripted rigid tools: (contact.Tool at t = 0, velocity [m/s] (3,))."""
+    probes: dict = field(default_factory=dict)
+    """Named node sets measured every step: {"load": {"nodes": mask, "axis": 2},
+    "opening": {"a": mask, "b": mask, "axis": 0}} (see metrics.probe_values)."""
 
     def build_model(self, device=None):
-        return build_model(self.mesh, self.material, self.fixed_mask, self.gravity, device=device)
+        return build_model(self.mesh, self.material, self.fixed_mask, self.gravity, device=device,
+                           fracture_radius=self.fracture_radius)
+
+    def make_control(self, model):
+        from .state import Control
+
+        control = Control(model)
+        if self.fixed_velocity is not None:
+            control.set_fixed_velocity(self.fixed_velocity)
+        control.set_tools(self.tools_at(self.dt))
+        return control
+
+    def tools_at(self, time: float) -> list:
+        """The scripted tools moved to `time` [s] (each along its constant velocity)."""
+        from dataclasses import replace
+
+        return [replace(tool, position=tool.position + time * velocity) for tool, velocity in self.tools]
 
     def make_solver(self, model, **overrides):
         """The scene's solver, with CLI-style overrides (None values are ignored).
@@ -175,12 +202,12 @@ def _build_mesh(spec: dict, target: int, base: Path) -> meshes.TetMesh:
         L, W, H = (_number(_require(spec, k, "mesh"), f"mesh.{k}", positive=True) for k in ("length", "width", "height"))
         return meshes.beam(L, W, H, cells=meshes.cells_for_tet_count(target, aspect=(L, W, H)))
     if kind == "box":
-        _mapping(spec, "mesh", {"type", "size", "origin"})
+        _mapping(spec, "mesh", {"type", "size", "origin", "remove"})
         size = _vector3(_require(spec, "size", "mesh"), "mesh.size")
         if np.any(size <= 0):
             raise SceneError(f"mesh.size must be positive, got {size.tolist()}")
         origin = _vector3(spec.get("origin", [0, 0, 0]), "mesh.origin")
-        return meshes.box(size, meshes.cells_for_tet_count(target, aspect=tuple(size)), origin)
+        return _remove_tets(meshes.box(size, meshes.cells_for_tet_count(target, aspect=tuple(size)), origin), spec.get("remove", []))
     if kind == "sphere":
         _mapping(spec, "mesh", {"type", "radius", "center"})
         r = _number(_require(spec, "radius", "mesh"), "mesh.radius", positive=True)
@@ -198,6 +225,22 @@ def _build_mesh(spec: dict, target: int, base: Path) -> meshes.TetMesh:
             return meshes.from_surface(path, cells_across=_number(cells, "mesh.cells_across", integer=True, minimum=2))
         return meshes.load(path)
     raise SceneError(f"mesh.type is {kind!r}; allowed: beam, box, sphere, file")
+
+
+def _remove_tets(mesh: meshes.TetMesh, selectors) -> meshes.TetMesh:
+    """The mesh without the tets whose centroid lies in any of the regions (notches, holes)."""
+    if not isinstance(selectors, list):
+        raise SceneError("mesh.remove must be a list of region selectors")
+    if not selectors:
+        return mesh
+    centroids = mesh.vertices[mesh.tets].mean(axis=1)
+    drop = np.zeros(mesh.tet_count, bool)
+    for i, selector in enumerate(selectors):
+        drop |= select_nodes(centroids, selector, f"mesh.remove[{i}]")
+    if drop.all():
+        raise SceneError("mesh.remove removes every tet")
+    vertices, tets = meshes.remove_unused_vertices(mesh.vertices, mesh.tets[~drop])
+    return meshes.validate(vertices, tets)
 
 
 # -- region selectors --------------------------------------------------------------------------
@@ -294,7 +337,7 @@ def load_scene(name_or_path, resolution=None) -> Scene:
         raise SceneError(f"mesh: {exc}") from None
 
     mat = _mapping(_require(data, "material", "scene"), "material",
-                   {"model", "youngs_modulus", "poisson_ratio", "density", "rayleigh_alpha", "rayleigh_beta"})
+                   {"model", "youngs_modulus", "poisson_ratio", "density", "rayleigh_alpha", "rayleigh_beta", "tensile_strength"})
     material = Material(**mat)
 
     fixed = data.get("fixed", [])
@@ -303,6 +346,21 @@ def load_scene(name_or_path, resolution=None) -> Scene:
     mask = np.zeros(mesh.node_count, bool)
     for i, selector in enumerate(fixed):
         mask |= select_nodes(mesh.vertices, selector, f"fixed[{i}]")
+    moving = data.get("moving", [])
+    if not isinstance(moving, list):
+        raise SceneError("moving must be a list of {region: selector, velocity: [vx, vy, vz]}")
+    velocity = np.zeros((mesh.node_count, 3))
+    for i, item in enumerate(moving):
+        item = _mapping(item, f"moving[{i}]", {"region", "velocity"})
+        nodes = select_nodes(mesh.vertices, _require(item, "region", f"moving[{i}]"), f"moving[{i}].region")
+        velocity[nodes] = _vector3(_require(item, "velocity", f"moving[{i}]"), f"moving[{i}].velocity")
+        mask |= nodes
+    fracture = _mapping(data.get("fracture", {}), "fracture", {"radius"})
+    radius = _number(fracture.get("radius", 0.0), "fracture.radius", minimum=0.0)
+    if fracture and material.tensile_strength is None:
+        raise SceneError("fracture settings given but material.tensile_strength is missing")
+    probes = _probes(data.get("probes", {}), mesh.vertices)
+    tools = _tools(data.get("tools", []), mesh, material)
 
     gravity = _vector3(data.get("gravity", [0.0, 0.0, -9.81]), "gravity")
     dt = _number(data.get("dt", 0.01), "dt", positive=True)
@@ -315,4 +373,64 @@ def load_scene(name_or_path, resolution=None) -> Scene:
     metrics = data.get("metrics", [])
     if not isinstance(metrics, list) or not set(metrics) <= _METRICS:
         raise SceneError(f"metrics must be a list drawn from {sorted(_METRICS)}, got {metrics!r}")
-    return Scene(name, mesh, material, mask, gravity, dt, steps, solver, list(metrics), target, data, dict(mesh_spec))
+    if mask.all():
+        raise SceneError("fixed/moving regions select every node: nothing left to simulate")
+    return Scene(name, mesh, material, mask, gravity, dt, steps, solver, list(metrics), target, data, dict(mesh_spec),
+                 fixed_velocity=velocity if moving else None, fracture_radius=radius, probes=probes, tools=tools)
+
+
+def _tools(spec, mesh, material) -> list:
+    """Scripted tools. stiffness: kappa [N/m^3] or "auto" = 100 E / h (h: mean edge length), which
+    keeps the penetration two orders below the elastic deformation over one element."""
+    from .contact import Tool
+
+    if not isinstance(spec, list):
+        raise SceneError("tools must be a list")
+    edges = mesh.edges
+    h = float(np.linalg.norm(mesh.vertices[edges[:, 1]] - mesh.vertices[edges[:, 0]], axis=1).mean())
+    tools = []
+    for i, t in enumerate(spec):
+        where = f"tools[{i}]"
+        t = _mapping(t, where, {"shape", "radius", "half_length", "position", "orientation", "velocity", "stiffness"})
+        stiffness = t.get("stiffness", "auto")
+        kappa = 100.0 * material.youngs_modulus / h if stiffness == "auto" else _number(stiffness, f"{where}.stiffness", positive=True)
+        orientation = t.get("orientation", [0.0, 0.0, 0.0, 1.0])
+        if not isinstance(orientation, list) or len(orientation) != 4:
+            raise SceneError(f"{where}.orientation must be a quaternion [x, y, z, w]")
+        try:
+            tool = Tool(shape=t.get("shape", "sphere"), radius=_number(_require(t, "radius", where), f"{where}.radius", positive=True),
+                        half_length=_number(t.get("half_length", 0.0), f"{where}.half_length", minimum=0.0), stiffness=kappa,
+                        position=_vector3(_require(t, "position", where), f"{where}.position"),
+                        orientation=np.array([_number(v, f"{where}.orientation[{k}]") for k, v in enumerate(orientation)]))
+        except GfemError as exc:
+            raise SceneError(f"{where}: {exc}") from None
+        tools.append((tool, _vector3(t.get("velocity", [0.0, 0.0, 0.0]), f"{where}.velocity")))
+    return tools
+
+
+def _probes(spec, vertices) -> dict:
+    """Probe definitions -> node masks. Kinds: `force` (sum of reaction forces of a node set along
+    an axis) and `distance` (mean position of set b minus set a along an axis)."""
+    spec = _mapping(spec, "probes")
+    probes = {}
+    for name, p in spec.items():
+        where = f"probes.{name}"
+        p = _mapping(p, where, {"kind", "nodes", "a", "b", "axis"})
+        kind = _require(p, "kind", where)
+        axis = _require(p, "axis", where)
+        if axis not in _AXES:
+            raise SceneError(f"{where}.axis is {axis!r}; allowed: x, y, z")
+        if kind == "force":
+            nodes = select_nodes(vertices, _require(p, "nodes", where), f"{where}.nodes")
+            if not nodes.any():
+                raise SceneError(f"{where}.nodes selects no node")
+            probes[name] = {"kind": kind, "nodes": nodes, "axis": _AXES[axis]}
+        elif kind == "distance":
+            a = select_nodes(vertices, _require(p, "a", where), f"{where}.a")
+            b = select_nodes(vertices, _require(p, "b", where), f"{where}.b")
+            if not a.any() or not b.any():
+                raise SceneError(f"{where}: node set a or b is empty")
+            probes[name] = {"kind": kind, "a": a, "b": b, "axis": _AXES[axis]}
+        else:
+            raise SceneError(f"{where}.kind is {kind!r}; allowed: force, distance")
+    return probes

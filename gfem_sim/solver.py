@@ -16,9 +16,11 @@ import numpy as np
 import warp as wp
 
 from . import assembly
+from .contact import accumulate_contact, contact_wrench
 from .elasticity import evaluate_elements
 from .errors import SolverError
-from .hierarchy import build_hierarchy
+from .hierarchy import build_hierarchy, rebuild_for_damage
+from .linalg import count_nonzero
 from .linear_solvers import DirectSolver, JacobiSolver, PCGSolver
 from .multigrid import PRESETS, GalerkinMultigrid, MultigridOptions
 from .state import Control, State
@@ -81,6 +83,8 @@ class SolverImplicit:
         self.v_k = wp.zeros(n, dtype=wp.vec3d, device=device)
         self.w = wp.zeros(n, dtype=wp.vec3d, device=device)
         self._no_blocks = wp.zeros(0, dtype=wp.mat33d, device=device)
+        self._damage = wp.zeros(model.edge_count, dtype=wp.int32, device=device)  # until a step sets it
+        self.fracture = model.fracture
         self._zeros = wp.zeros(n, dtype=wp.vec3d, device=device)
         self.use_cuda_graph = bool(use_cuda_graph and device.is_cuda and linear_solver.capturable and newton_tol is None and not line_search)
         self._graphs = {}
@@ -91,8 +95,9 @@ class SolverImplicit:
         """Advance state_in by dt [s] into state_out."""
         if not dt > 0.0:
             raise SolverError(f"dt is {dt} s; it must be > 0")
+        state_out.damage_version = state_in.damage_version  # host-side bookkeeping, outside any graph
         if self.use_cuda_graph:
-            key = (state_in.positions.ptr, state_out.positions.ptr, id(control), float(dt))
+            key = (state_in.positions.ptr, state_out.positions.ptr, id(control), control.tool_count, float(dt))
             graph = self._graphs.get(key)
             if graph is None:
                 with wp.ScopedCapture(device=self.model.device, force_module_load=True) as capture:
@@ -106,6 +111,12 @@ class SolverImplicit:
     def _step(self, state_in, state_out, control, dt):
         model, mat = self.model, self.model.material
         n, device = model.node_count, model.device
+        # Fracture pass (Algorithm 1) on the start-of-step state; damage only grows.
+        wp.copy(state_out.damage, state_in.damage)
+        wp.copy(state_out.cut_parameter, state_in.cut_parameter)
+        if self.fracture is not None:
+            self.fracture.apply(state_in.positions, state_out.damage)
+        self._damage = state_out.damage
         wp.launch(assembly.begin_step, dim=n, inputs=[state_in.velocities, model.fixed, control.fixed_velocity], outputs=[self.v_k], device=device)
         size = _body_size(model)
         for it in range(self.newton_iterations):
@@ -158,7 +169,7 @@ class SolverImplicit:
         self.kw.zero_()
         self.energy.zero_()
         wp.launch(assembly.add_mass, dim=n, inputs=[model.mass, model.diag_index, mass_scale], outputs=[self.A.values], device=device)
-        self._evaluate(x_lin, w, hessian_scale, self.A.values)
+        self._evaluate(x_lin, w, hessian_scale, self.A.values, control=control)
         wp.launch(
             assembly.build_rhs,
             dim=n,
@@ -168,24 +179,63 @@ class SolverImplicit:
             device=device,
         )
 
-    def _evaluate(self, x, w, hessian_scale, blocks):
+    def _evaluate(self, x, w, hessian_scale, blocks, damage=None, control=None):
+        """Elastic (and, with a control holding tools, contact) energy, force, K w and K blocks."""
         model = self.model
+        damage = self._damage if damage is None else damage
         wp.launch(
             evaluate_elements,
             dim=model.tet_count,
             inputs=[x, w, model.tets, model.dm_inv, model.rest_volume, model.mu, model.lam,
                     model.material.model_id, int(self._project), hessian_scale,
-                    model.tet_block_index, model.fixed],
+                    model.tet_block_index, model.fixed, model.tet_edges, damage,
+                    model.edge_inv_len2, model.edge_stiffness],
             outputs=[self.energy, self.f_int, self.kw, blocks],
             device=model.device,
         )
+        if control is not None and control.tool_count > 0:
+            wp.launch(
+                accumulate_contact,
+                dim=model.node_count,
+                inputs=[x, w, model.contact_area, model.fixed, model.diag_index, control.tool_data, control.tool_count,
+                        int(self._project), hessian_scale],
+                outputs=[self.energy, self.f_int, self.kw, blocks],
+                device=model.device,
+            )
 
-    def elastic_energy(self, positions: wp.array) -> float:
-        """Elastic energy [J] of the body at `positions`."""
+    def contact_wrench(self, state: State, control: Control):
+        """Wrench on each tool at `state` [N], [N m]: (force (k, 3), torque (k, 3)) in the world
+        frame, torque about each tool's origin, and the contact force on every node (n, 3)."""
+        model = self.model
+        k = max(control.tool_count, 1)
+        force = wp.zeros(k, dtype=wp.vec3d, device=model.device)
+        torque = wp.zeros(k, dtype=wp.vec3d, device=model.device)
+        node_force = wp.zeros(model.node_count, dtype=wp.vec3d, device=model.device)
+        wp.launch(
+            contact_wrench,
+            dim=model.node_count,
+            inputs=[state.positions, model.contact_area, model.fixed, control.tool_data, control.tool_count],
+            outputs=[force, torque, node_force],
+            device=model.device,
+        )
+        n = control.tool_count
+        return force.numpy()[:n], torque.numpy()[:n], node_force.numpy()
+
+    def reaction_forces(self, state: State) -> np.ndarray:
+        """Force the Dirichlet constraints exert on each node [N], (node_count, 3), quasi-statically:
+        f_int(x) - m g (inertia of the constrained nodes neglected); zero on free nodes."""
+        self._damage = state.damage
+        self.elastic_energy(state.positions)
+        f = self.f_int.numpy() - self.model.mass_host[:, None] * self.model.gravity
+        f[~self.model.fixed_mask] = 0.0
+        return f
+
+    def elastic_energy(self, positions: wp.array, control: Control | None = None) -> float:
+        """Elastic energy [J] of the body at `positions` (plus the contact energy of `control`'s tools)."""
         self.energy.zero_()
         self.f_int.zero_()
         self.kw.zero_()
-        self._evaluate(positions, self._zeros, 0.0, self._no_blocks)
+        self._evaluate(positions, self._zeros, 0.0, self._no_blocks, control=control)
         return float(self.energy.numpy()[0])
 
     # -- reference: line search on the incremental potential ----------------------------------
@@ -201,7 +251,7 @@ class SolverImplicit:
         return (
             0.5 * np.sum(m * dv * dv)
             + 0.5 * dt * model.material.rayleigh_alpha * np.sum(m * v * v)
-            + self.elastic_energy(self._trial)
+            + self.elastic_energy(self._trial, control)
             - dt * np.sum(v * external)
         )
 
@@ -238,11 +288,12 @@ class SolverImplicit:
 
         def potential(x_np):
             self.x_lin.assign(x_np)
-            return self.elastic_energy(self.x_lin) - np.sum(x_np[free] * load[free])
+            return self.elastic_energy(self.x_lin, control) - np.sum(x_np[free] * load[free])
 
         def assemble():
             self._assemble(self.x_lin, self._zeros, 1.0, 0.0, control, self._zeros, force_scale=1.0, inertia_scale=0.0)
 
+        self._damage = state.damage
         saved_mode = self.project_hessian
         if self.line_search:
             self.project_hessian = "auto"
@@ -275,14 +326,48 @@ def _body_size(model) -> float:
 
 
 class SolverGalerkinMG(SolverImplicit):
-    """The paper's method: Galerkin multigrid linear solves (grid e.g. "50/all", "50/1000/all")."""
+    """The paper's method: Galerkin multigrid linear solves (grid e.g. "50/all", "50/1000/all").
+
+    split_handles: after a step in which edges broke (stress or cuts), reassign the handles by
+        geodesic distance over intact edges and split those a crack cuts through
+        (`hierarchy.rebuild_for_damage`), so the coarse levels never glue a crack shut. The
+        samples are kept, so this is a reassignment, not a rebuild; it runs only when the
+        damage changed (a one-integer device read per step tells).
+    """
 
     name = "multigrid"
 
-    def __init__(self, model, grid: str = "50/all", options: MultigridOptions | str = "paper", **kwargs):
+    def __init__(self, model, grid: str = "50/all", options: MultigridOptions | str = "paper", split_handles: bool = True, **kwargs):
         options = PRESETS[options] if isinstance(options, str) else options
-        self.hierarchy = build_hierarchy(model.mesh, model.fixed_mask, model.pattern, grid)
+        self.options = options
+        self.base_hierarchy = self.hierarchy = build_hierarchy(model.mesh, model.fixed_mask, model.pattern, grid)
+        self.split_handles = split_handles
+        self._damage_seen = 0
+        self._version_seen = 0
+        self._counter = wp.zeros(1, dtype=wp.int32, device=model.device)
+        self.handle_rebuilds = 0
         super().__init__(model, GalerkinMultigrid(model, self.hierarchy, options), **kwargs)
+
+    def step(self, state_in: State, state_out: State, control: Control, dt: float) -> None:
+        if self.split_handles:
+            self._follow_damage(state_in)
+        super().step(state_in, state_out, control, dt)
+
+    def _follow_damage(self, state: State) -> None:
+        # Without stress fracture only cuts change the damage, and they bump damage_version:
+        # then no device read is needed (it would cost a synchronisation every step).
+        if self.model.fracture is None and state.damage_version == self._version_seen:
+            return
+        self._version_seen = state.damage_version
+        count = count_nonzero(state.damage, self._counter)
+        if count == self._damage_seen:
+            return
+        model = self.model
+        self.hierarchy = rebuild_for_damage(self.base_hierarchy, model.mesh, model.fixed_mask, model.pattern, state.damage.numpy() != 0)
+        self.linear = GalerkinMultigrid(model, self.hierarchy, self.options)
+        self._graphs.clear()
+        self._damage_seen = count
+        self.handle_rebuilds += 1
 
 
 class SolverDirect(SolverImplicit):

@@ -25,13 +25,31 @@ class State:
             np.zeros((n, 3)) if velocities is None else velocities, dtype=wp.vec3d, device=model.device
         )
         """Node velocities [m/s], shape (node_count,), vec3d."""
+        self.damage = wp.zeros(model.edge_count, dtype=wp.int32, device=model.device)
+        """1 where a mesh edge is damaged (it never heals), shape (edge_count,), int32."""
+        self.cut_parameter = wp.full(model.edge_count, np.nan, dtype=wp.float64, device=model.device)
+        """Where a cut crossed each damaged edge, as a fraction from its first node (NaN: midpoint,
+        for stress damage), shape (edge_count,), float64. Read by the visual surface."""
+        self.damage_version = 0
+        """Bumped by every cut applied to this state (host side), so solvers notice new damage
+        without reading the device when no stress fracture can occur."""
 
     def assign(self, other: "State") -> None:
         wp.copy(self.positions, other.positions)
         wp.copy(self.velocities, other.velocities)
+        wp.copy(self.damage, other.damage)
+        wp.copy(self.cut_parameter, other.cut_parameter)
+        self.damage_version = other.damage_version
+
+    @property
+    def damaged_edge_count(self) -> int:
+        return int(self.damage.numpy().sum())
 
     def numpy(self) -> tuple[np.ndarray, np.ndarray]:
         return self.positions.numpy(), self.velocities.numpy()
+
+
+MAX_TOOLS = 4
 
 
 class Control:
@@ -40,11 +58,32 @@ class Control:
     fixed_velocity: velocity imposed on the Dirichlet nodes [m/s], shape (node_count,), vec3d
     (zeros: clamped). Only the entries of fixed nodes are read.
     external_force: force applied to each node besides gravity [N], shape (node_count,), vec3d.
+    tools: rigid tools (contact.Tool) at their pose for the END of the step (backward Euler:
+    the contact is evaluated where the tool will be); set with `set_tools`.
     """
 
     def __init__(self, model):
+        from .contact import ToolData
+
         self.fixed_velocity = wp.zeros(model.node_count, dtype=wp.vec3d, device=model.device)
         self.external_force = wp.zeros(model.node_count, dtype=wp.vec3d, device=model.device)
+        self.tool_data = wp.zeros(MAX_TOOLS, dtype=ToolData, device=model.device)
+        self.tool_count = 0
+        self.tools = []
+
+    def set_tools(self, tools) -> None:
+        """The tools of the next step (at most MAX_TOOLS), with their end-of-step poses."""
+        from .contact import ToolData
+
+        tools = list(tools)
+        if len(tools) > MAX_TOOLS:
+            raise ValueError(f"at most {MAX_TOOLS} tools, got {len(tools)}")
+        host = wp.zeros(MAX_TOOLS, dtype=ToolData, device="cpu")
+        if tools:
+            host = wp.array([t.data() for t in tools] + [ToolData()] * (MAX_TOOLS - len(tools)), dtype=ToolData, device="cpu")
+        wp.copy(self.tool_data, host)
+        self.tool_count = len(tools)
+        self.tools = tools
 
     def set_fixed_velocity(self, velocity) -> None:
         """One velocity [m/s] (3,) for all Dirichlet nodes, or one per node (node_count, 3)."""
