@@ -21,6 +21,10 @@ step "profile phases on cuda"
 python3 -m benchmarks.profile_step --device cuda --resolutions "${RESOLUTIONS:-35k,160k}" --grids 50/all,50/1000/all \
   --out "$OUT/profile_h100.json" 2>&1 | grep -v "^Module" | tee -a "$OUT/log.txt"
 
+step "fracture off / on, 0 / 10 / 1000 damaged edges"
+python3 -m gfem_sim.cli bench fracture --device cuda --steps "${FSTEPS:-100}" --out "$OUT/bench_fracture_h100.json" \
+  --markdown "$OUT/bench_fracture_h100.md" 2>&1 | grep -v "^Module" | tee -a "$OUT/log.txt"
+
 step "cpu baseline on the same host (Warp cpu backend)"
 python3 -m gfem_sim.cli bench step --device cpu --resolutions 35k --grids 50/all --steps 10 --warmup 2 \
   --out "$OUT/bench_step_cpu_h100_host.json" 2>&1 | grep -v "^Module" | tee -a "$OUT/log.txt"

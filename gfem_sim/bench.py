@@ -29,6 +29,16 @@ PAPER_TABLE_1 = {  # RTX 2060, paper Table 1 (frames per second)
 def add_parser(sub) -> None:
     p = sub.add_parser("bench", help="benchmarks (JSON / markdown)")
     bsub = p.add_subparsers(dest="bench", required=True)
+    f = bsub.add_parser("fracture", help="step time with fracture off / on with 0, 10, 1000 damaged edges")
+    f.add_argument("--cases", default="charpy@28k:50/all,steak@186k:50/1000/all",
+                   help="scene@resolution:grid, comma separated")
+    f.add_argument("--preset", default="paper")
+    f.add_argument("--device", default=None)
+    f.add_argument("--steps", type=int, default=50)
+    f.add_argument("--warmup", type=int, default=5)
+    f.add_argument("--json", action="store_true")
+    f.add_argument("--out")
+    f.add_argument("--markdown")
     s = bsub.add_parser("step", help="step time and per-step accuracy of the Galerkin multigrid")
     s.add_argument("--scene", default="hanging_sphere")
     s.add_argument("--resolutions", default="35k,160k")
@@ -128,6 +138,71 @@ def bench_step(scene_name="hanging_sphere", resolutions=("35k", "160k"), grids=(
     return rows
 
 
+def _time_steps(solver, scene, model, state, control, steps, warmup, dev):
+    import warp as wp
+
+    from .state import State
+
+    a, b = State(model), State(model)
+    a.assign(state)
+    times = []
+    for k in range(warmup + steps):
+        wp.synchronize_device(dev)
+        t = time.perf_counter()
+        solver.step(a, b, control, scene.dt)
+        wp.synchronize_device(dev)
+        if k >= warmup:
+            times.append(time.perf_counter() - t)
+        a, b = b, a
+    return 1e3 * float(np.median(times)), a
+
+
+def bench_fracture(cases, preset="paper", device=None, steps=50, warmup=5, log=print):
+    """Fracture off vs on, and on with 0 / 10 / 1000 damaged edges: the pass must cost the same."""
+    from dataclasses import replace
+
+    from .device import init, prepare_kernels
+    from .model import build_model
+    from .scene import load_scene
+    from .state import State
+
+    dev = init(device)
+    prepare_kernels(dev)
+    rows = []
+    for case in cases:
+        name, rest = case.split("@")
+        res, grid = rest.split(":")
+        scene = load_scene(name, resolution=res)
+        rng = np.random.default_rng(0)
+        for label, damaged in (("fracture off", None), ("0 damaged", 0), ("10 damaged", 10), ("1000 damaged", 1000)):
+            material = scene.material if damaged is not None else replace(scene.material, tensile_strength=None)
+            model = build_model(scene.mesh, material, scene.fixed_mask, scene.gravity, device=dev, fracture_radius=scene.fracture_radius)
+            solver = scene.make_solver(model, name="multigrid", grid=grid, preset=preset)
+            control = scene.make_control(model)
+            state = State(model)
+            if damaged:
+                d = np.zeros(model.edge_count, np.int32)
+                d[rng.choice(model.edge_count, size=damaged, replace=False)] = 1
+                state.damage.assign(d)
+            ms, final = _time_steps(solver, scene, model, state, control, steps, warmup, dev)
+            row = {"scene": scene.name, "tet_count": model.tet_count, "grid": grid, "preset": preset, "case": label,
+                   "device": _device_name(dev), "step_ms_median": ms, "steps_per_s": 1e3 / ms,
+                   "damaged_edges_end": int(np.count_nonzero(final.damage.numpy())),
+                   "handle_rebuilds": getattr(solver, "handle_rebuilds", 0), "cuda_graph": bool(solver.use_cuda_graph)}
+            rows.append(row)
+            log(f"[gfem] {scene.name} {model.tet_count} tets {grid} {label}: {ms:.3f} ms/step ({1e3 / ms:.0f}/s)")
+    return rows
+
+
+def fracture_markdown(rows) -> str:
+    paper = {"charpy": "152.5 fps (graph-based FEM alone: 4.7)", "steak": "24.7 fps"}
+    lines = ["| scene | tets | grid | case | device | ms/step | steps/s | paper (RTX 2060) |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['scene']} | {r['tet_count']} | {r['grid']} | {r['case']} | {r['device']} | {r['step_ms_median']:.3f} | "
+                     f"{r['steps_per_s']:.0f} | {paper.get(r['scene'], '-')} |")
+    return "\n".join(lines)
+
+
 def markdown_table(rows) -> str:
     lines = ["| scene | tets | grid | device | ms/step (median) | steps/s | volume change | one-step error vs converged | paper (RTX 2060) fps |",
              "|---|---|---|---|---|---|---|---|---|"]
@@ -144,14 +219,16 @@ def main(args) -> int:
     import contextlib
 
     with contextlib.redirect_stdout(sys.stderr):
-        rows = bench_step(args.scene, args.resolutions.split(","), args.grids.split(","), args.preset, args.device,
-                          args.steps, args.warmup, args.direct_max_dof, log)
+        if args.bench == "fracture":
+            rows = bench_fracture(args.cases.split(","), args.preset, args.device, args.steps, args.warmup, log)
+            table = fracture_markdown(rows)
+        else:
+            rows = bench_step(args.scene, args.resolutions.split(","), args.grids.split(","), args.preset, args.device,
+                              args.steps, args.warmup, args.direct_max_dof, log)
+            table = markdown_table(rows)
     if args.out:
         Path(args.out).write_text(json.dumps(rows, indent=2))
     if args.markdown:
-        Path(args.markdown).write_text(markdown_table(rows) + "\n")
-    if args.json:
-        print(json.dumps(rows, indent=2))
-    else:
-        print(markdown_table(rows))
+        Path(args.markdown).write_text(table + "\n")
+    print(json.dumps(rows, indent=2) if args.json else table)
     return 0
