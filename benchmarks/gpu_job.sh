@@ -22,7 +22,7 @@ python3 -m benchmarks.profile_step --device cuda --resolutions "${RESOLUTIONS:-3
   --out "$OUT/profile_h100.json" 2>&1 | grep -v "^Module" | tee -a "$OUT/log.txt"
 
 step "fracture off / on, 0 / 10 / 1000 damaged edges"
-python3 -m gfem_sim.cli bench fracture --device cuda --steps "${FSTEPS:-100}" --out "$OUT/bench_fracture_h100.json" \
+python3 -m gfem_sim.cli bench fracture --device cuda --steps "${FSTEPS:-20}" --out "$OUT/bench_fracture_h100.json" \
   --markdown "$OUT/bench_fracture_h100.md" 2>&1 | grep -v "^Module" | tee -a "$OUT/log.txt"
 
 step "cpu baseline on the same host (Warp cpu backend)"

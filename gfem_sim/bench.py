@@ -184,22 +184,30 @@ def bench_fracture(cases, preset="paper", device=None, steps=50, warmup=5, log=p
                 d = np.zeros(model.edge_count, np.int32)
                 d[rng.choice(model.edge_count, size=damaged, replace=False)] = 1
                 state.damage.assign(d)
+            rebuild_ms = None
+            if damaged:
+                t = time.perf_counter()
+                solver._follow_damage(state)  # what a step pays when new edges broke
+                rebuild_ms = 1e3 * (time.perf_counter() - t)
             ms, final = _time_steps(solver, scene, model, state, control, steps, warmup, dev)
-            row = {"scene": scene.name, "tet_count": model.tet_count, "grid": grid, "preset": preset, "case": label,
+            row = {"handle_rebuild_ms": rebuild_ms, "scene": scene.name, "tet_count": model.tet_count, "grid": grid, "preset": preset, "case": label,
                    "device": _device_name(dev), "step_ms_median": ms, "steps_per_s": 1e3 / ms,
                    "damaged_edges_end": int(np.count_nonzero(final.damage.numpy())),
                    "handle_rebuilds": getattr(solver, "handle_rebuilds", 0), "cuda_graph": bool(solver.use_cuda_graph)}
             rows.append(row)
-            log(f"[gfem] {scene.name} {model.tet_count} tets {grid} {label}: {ms:.3f} ms/step ({1e3 / ms:.0f}/s)")
+            log(f"[gfem] {scene.name} {model.tet_count} tets {grid} {label}: {ms:.3f} ms/step ({1e3 / ms:.0f}/s)"
+                + (f", handle rebuild {rebuild_ms:.1f} ms" if rebuild_ms else ""))
     return rows
 
 
 def fracture_markdown(rows) -> str:
     paper = {"charpy": "152.5 fps (graph-based FEM alone: 4.7)", "steak": "24.7 fps"}
-    lines = ["| scene | tets | grid | case | device | ms/step | steps/s | paper (RTX 2060) |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| scene | tets | grid | case | device | ms/step | steps/s | handle rebuild ms | paper (RTX 2060) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        rebuild = f"{r['handle_rebuild_ms']:.1f}" if r.get("handle_rebuild_ms") else "-"
         lines.append(f"| {r['scene']} | {r['tet_count']} | {r['grid']} | {r['case']} | {r['device']} | {r['step_ms_median']:.3f} | "
-                     f"{r['steps_per_s']:.0f} | {paper.get(r['scene'], '-')} |")
+                     f"{r['steps_per_s']:.0f} | {rebuild} | {paper.get(r['scene'], '-')} |")
     return "\n".join(lines)
 
 
