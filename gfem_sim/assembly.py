@@ -10,10 +10,13 @@ With Rayleigh damping D = alpha M + beta K, a Newton iterate v_k and the point o
 The first iteration linearises at x_t itself (v_lin = 0, v_k = v_t), which gives exactly eq. 3:
 A dv = dt (f_ext - f_int - dt K v_t); later iterations linearise at the current iterate
 (v_lin = v_k), which is Newton's method on the backward-Euler equations. Dirichlet rows have
-b = 0, so their dv stays 0 and their imposed velocity is kept.
+b = 0 (per component: a node may be held along some axes only), so their dv stays 0 and their
+imposed velocity is kept.
 """
 
 import warp as wp
+
+from .elasticity import free_projection
 
 __all__ = ["add_mass", "begin_step", "build_rhs", "finish_step", "linearization_point", "update_positions", "update_velocity"]
 
@@ -26,10 +29,8 @@ def begin_step(
     v_k: wp.array(dtype=wp.vec3d),
 ):
     i = wp.tid()
-    if fixed[i] != 0:
-        v_k[i] = fixed_velocity[i]
-    else:
-        v_k[i] = v_t[i]
+    P = free_projection(fixed[i])
+    v_k[i] = P * v_t[i] + (wp.identity(3, dtype=wp.float64) - P) * fixed_velocity[i]
 
 
 @wp.kernel
@@ -80,12 +81,9 @@ def build_rhs(
 ):
     """b = force_scale (m g + f_ext - f_int) - inertia_scale m (damping_factor v_k - v_t) - K w."""
     i = wp.tid()
-    if fixed[i] != 0:
-        b[i] = wp.vec3d()
-        return
     m = mass[i]
     f = m * gravity + external_force[i] - f_int[i]
-    b[i] = force_scale * f - (inertia_scale * m) * (damping_factor * v_k[i] - v_t[i]) - kw[i]
+    b[i] = free_projection(fixed[i]) * (force_scale * f - (inertia_scale * m) * (damping_factor * v_k[i] - v_t[i]) - kw[i])
 
 
 @wp.kernel

@@ -176,7 +176,7 @@ def bench_fracture(cases, preset="paper", device=None, steps=50, warmup=5, log=p
         rng = np.random.default_rng(0)
         for label, damaged in (("fracture off", None), ("0 damaged", 0), ("10 damaged", 10), ("1000 damaged", 1000)):
             material = scene.material if damaged is not None else replace(scene.material, tensile_strength=None)
-            model = build_model(scene.mesh, material, scene.fixed_mask, scene.gravity, device=dev, fracture_radius=scene.fracture_radius)
+            model = build_model(scene.mesh, material, scene.constrained, scene.gravity, device=dev, fracture_radius=scene.fracture_radius)
             solver = scene.make_solver(model, name="multigrid", grid=grid, preset=preset)
             control = scene.make_control(model)
             state = State(model)

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
+from .elasticity import free_projection
 from .errors import GfemError
 
 __all__ = ["TOOL_SHAPES", "Tool", "ToolData", "contact_areas", "quaternion_to_matrix"]
@@ -153,11 +154,13 @@ def accumulate_contact(
     kw: wp.array(dtype=wp.vec3d),
     blocks: wp.array(dtype=wp.mat33d),
 ):
-    """Penalty contact of every free node with every tool: energy, gradient into f_int, K w into
-    kw and hessian_scale * K into the node's diagonal block (an empty `blocks` skips it)."""
+    """Penalty contact of every node not fully held with every tool: energy, gradient into f_int,
+    K w into kw and hessian_scale * P K P into the node's diagonal block (an empty `blocks` skips
+    it; P removes the node's Dirichlet components)."""
     i = wp.tid()
-    if fixed[i] != 0:
+    if fixed[i] == 7:
         return
+    P = free_projection(fixed[i])
     for k in range(tool_count):
         tool = tools[k]
         phi, n, core, dist, on_cylinder = tool_distance(tool, x[i])
@@ -175,7 +178,7 @@ def accumulate_contact(
                 K = K + (kc * phi / dist) * P
             wp.atomic_add(kw, i, K * w[i])
             if blocks.shape[0] > 0:
-                wp.atomic_add(blocks, diag_index[i], hessian_scale * K)
+                wp.atomic_add(blocks, diag_index[i], hessian_scale * (P * K * P))
 
 
 @wp.kernel
@@ -194,7 +197,7 @@ def contact_wrench(
     force on each node (from all tools) [N]."""
     i = wp.tid()
     total = wp.vec3d()
-    if fixed[i] == 0:
+    if fixed[i] != 7:
         for k in range(tool_count):
             tool = tools[k]
             phi, n, core, dist, on_cylinder = tool_distance(tool, x[i])

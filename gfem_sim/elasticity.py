@@ -31,8 +31,10 @@ __all__ = [
     "MATERIAL_STVK",
     "deformation_gradient",
     "element_gradients",
+    "constrained_block",
     "element_stress",
     "evaluate_elements",
+    "free_projection",
     "material_element",
     "psi_derivatives",
     "rotation_variant_svd",
@@ -229,6 +231,30 @@ def material_element(
 
 
 @wp.func
+def free_projection(fixed_bits: wp.int32):
+    """diag(1 - bit k) for a node's Dirichlet bits (bit k set: component k is prescribed)."""
+    one = wp.float64(1.0)
+    zero = wp.float64(0.0)
+    return wp.diag(wp.vec3d(
+        wp.where((fixed_bits & 1) != 0, zero, one),
+        wp.where((fixed_bits & 2) != 0, zero, one),
+        wp.where((fixed_bits & 4) != 0, zero, one),
+    ))
+
+
+@wp.func
+def constrained_block(K: wp.mat33d, Pa: wp.mat33d, Pb: wp.mat33d, diagonal: int):
+    """A stiffness block with Dirichlet rows and columns removed: Pa K Pb. A node's own diagonal
+    block also keeps its prescribed components' sub-block (I - P) K (I - P), decoupled from the
+    free ones, so the row stays non-singular even in a static solve without mass."""
+    Kc = Pa * K * Pb
+    if diagonal != 0:
+        Q = wp.identity(3, dtype=wp.float64) - Pa
+        Kc = Kc + Q * K * Q
+    return Kc
+
+
+@wp.func
 def damage_mask(e: int, tet_edges: wp.array2d(dtype=wp.int32), damaged: wp.array(dtype=wp.int32)):
     """(any edge damaged, intact flags of the 6 edges as 1.0 / 0.0)."""
     intact = vec6d()
@@ -269,9 +295,9 @@ def evaluate_elements(
 
     w: a per-node vector (e.g. dt^2 v) whose product with the element stiffness K w is needed on
     the right-hand side; pass zeros when unused. blocks: BSR values of the system matrix; the 16
-    blocks of tet e go to block_index[e, 4a + b]. Blocks coupling a fixed node to another node are
-    left out (Dirichlet rows and columns), a fixed node's own diagonal block is kept. An empty
-    `blocks` array skips the stiffness scatter (energy and force only).
+    blocks of tet e go to block_index[e, 4a + b]. Dirichlet components (bits of `fixed`: 1 x, 2 y,
+    4 z) have their rows and columns removed (see `constrained_block`). An empty `blocks` array
+    skips the stiffness scatter (energy and force only).
     Fracture: with a non-empty `damaged` (per mesh edge), a tet with a damaged edge uses the
     edge-strain energy psi* of `edge_energy` (zeta, eq. 2) instead of its material model.
     """
@@ -293,12 +319,13 @@ def evaluate_elements(
     for a in range(4):
         wp.atomic_add(f_int, t[a], forces[a])
         kwa = wp.vec3d()
+        Pa = free_projection(fixed[t[a]])
         for b in range(4):
             Kab = wp.matrix_from_rows(K[12 * a + 3 * b], K[12 * a + 3 * b + 1], K[12 * a + 3 * b + 2])
             kwa = kwa + Kab * w[t[b]]
             if have_blocks:
-                if a == b or (fixed[t[a]] == 0 and fixed[t[b]] == 0):
-                    wp.atomic_add(blocks, block_index[e, 4 * a + b], hessian_scale * Kab)
+                Kc = constrained_block(Kab, Pa, free_projection(fixed[t[b]]), int(a == b))
+                wp.atomic_add(blocks, block_index[e, 4 * a + b], hessian_scale * Kc)
         wp.atomic_add(kw, t[a], kwa)
 
 

@@ -62,8 +62,10 @@ class Model:
     device: wp.context.Device
     gravity: np.ndarray
     """Gravitational acceleration [m/s^2], shape (3,)."""
+    constrained: np.ndarray
+    """Dirichlet components, shape (node_count, 3), bool (host copy of `fixed`)."""
     fixed_mask: np.ndarray
-    """Dirichlet nodes, shape (node_count,), bool (host copy of `fixed`)."""
+    """Nodes held in all three components, shape (node_count,), bool (they belong to no handle)."""
     pattern: SparsityPattern
     mass_host: np.ndarray
     """Lumped nodal masses [kg], shape (node_count,) (host copy of `mass`)."""
@@ -83,7 +85,7 @@ class Model:
     lam: wp.array = field(repr=False)
     """Second kernel Lame parameter per tet [Pa], shape (tet_count,), float64."""
     fixed: wp.array = field(repr=False)
-    """1 for Dirichlet nodes, shape (node_count,), int32."""
+    """Dirichlet bits of each node (1: x, 2: y, 4: z prescribed), shape (node_count,), int32."""
     tet_block_index: wp.array = field(repr=False)
     """Block slots of each tet, shape (tet_count, 16), int32."""
     diag_index: wp.array = field(repr=False)
@@ -154,15 +156,19 @@ def build_model(
 ) -> Model:
     """Move a mesh and its material onto `device` and precompute everything static.
 
-    fixed_mask: (node_count,) bool, the Dirichlet nodes (None: none).
+    fixed_mask: the Dirichlet constraints: (node_count,) bool for nodes held in all components, or
+        (node_count, 3) bool per component (None: none).
     gravity: [m/s^2].
     fracture_radius: R_d [m] of the stress averaging when the material can fracture.
     """
     device = wp.get_device(device)
     n, m = mesh.node_count, mesh.tet_count
-    fixed_mask = np.zeros(n, bool) if fixed_mask is None else np.asarray(fixed_mask, bool)
-    if fixed_mask.shape != (n,):
-        raise SceneError(f"fixed nodes: mask has shape {fixed_mask.shape}, expected ({n},)")
+    constrained = np.zeros((n, 3), bool) if fixed_mask is None else np.asarray(fixed_mask, bool)
+    if constrained.shape == (n,):
+        constrained = np.repeat(constrained[:, None], 3, axis=1)
+    if constrained.shape != (n, 3):
+        raise SceneError(f"fixed nodes: mask has shape {constrained.shape}, expected ({n},) or ({n}, 3)")
+    fixed_mask = constrained.all(axis=1)
     gravity = np.asarray(gravity, np.float64)
     if gravity.shape != (3,) or not np.all(np.isfinite(gravity)):
         raise SceneError(f"gravity must be 3 finite numbers [m/s^2], got {gravity.tolist()}")
@@ -186,6 +192,7 @@ def build_model(
         material=material,
         device=device,
         gravity=gravity,
+        constrained=constrained,
         fixed_mask=fixed_mask,
         pattern=pattern,
         mass_host=mass,
@@ -196,7 +203,7 @@ def build_model(
         mass=arr(mass, wp.float64),
         mu=arr(np.full(m, mu), wp.float64),
         lam=arr(np.full(m, lam), wp.float64),
-        fixed=arr(fixed_mask.astype(np.int32), wp.int32),
+        fixed=arr((constrained * np.array([1, 2, 4])).sum(axis=1).astype(np.int32), wp.int32),
         tet_block_index=arr(pattern.tet_block_index, wp.int32),
         diag_index=arr(pattern.diag_index, wp.int32),
         tet_edges=arr(mesh.tet_edges.astype(np.int32), wp.int32),

@@ -22,6 +22,7 @@ import warp as wp
 import warp.sparse as wps
 
 from . import linalg
+from .elasticity import free_projection
 from .errors import SolverError
 from .hierarchy import Hierarchy
 from .linalg import mat12d, vec12d
@@ -86,9 +87,11 @@ def galerkin_first_level(
     fine_cols: wp.array(dtype=wp.int32),
     fine_values: wp.array(dtype=wp.mat33d),
     homogeneous: wp.array(dtype=wp.vec4d),
+    fixed: wp.array(dtype=wp.int32),
     coarse_values: wp.array3d(dtype=wp.float64),
 ):
-    """Coarse block (H, K) sub-block (c, d) += sum Y_i[c] Y_j[d] A_ij (U_i = Y_i^T kron I3)."""
+    """Coarse block (H, K) sub-block (c, d) += sum Y_i[c] Y_j[d] P_i A_ij P_j with U_i = P_i (Y_i^T
+    kron I3): the prolongation leaves a node's Dirichlet components alone (P_i)."""
     tid = wp.tid()
     task = tid // 16
     c = (tid % 16) // 4
@@ -96,7 +99,10 @@ def galerkin_first_level(
     acc = wp.mat33d()
     for g in range(task_start[task], task_end[task]):
         f = gather_blocks[g]
-        acc = acc + (homogeneous[fine_rows[f]][c] * homogeneous[fine_cols[f]][d]) * fine_values[f]
+        i = fine_rows[f]
+        j = fine_cols[f]
+        A = free_projection(fixed[i]) * fine_values[f] * free_projection(fixed[j])
+        acc = acc + (homogeneous[i][c] * homogeneous[j][d]) * A
     k = task_owner[task]
     for r in range(3):
         for s in range(3):
@@ -167,16 +173,17 @@ def restrict_coarse_level(
 def prolong_first_level(
     handle_of: wp.array(dtype=wp.int32),
     homogeneous: wp.array(dtype=wp.vec4d),
+    fixed: wp.array(dtype=wp.int32),
     e_coarse: wp.array(dtype=vec12d),
     x_fine: wp.array(dtype=wp.vec3d),
 ):
-    """x_i += T_h Y_i for the node's handle h (eq. 13 with P = U)."""
+    """x_i += P_i T_h Y_i for the node's handle h (eq. 13 with P = U; P_i: free components)."""
     i = wp.tid()
     h = handle_of[i]
     if h >= 0:
         q = e_coarse[h]
         y = homogeneous[i]
-        x_fine[i] = x_fine[i] + wp.vec3d(
+        x_fine[i] = x_fine[i] + free_projection(fixed[i]) * wp.vec3d(
             y[0] * q[0] + y[1] * q[3] + y[2] * q[6] + y[3] * q[9],
             y[0] * q[1] + y[1] * q[4] + y[2] * q[7] + y[3] * q[10],
             y[0] * q[2] + y[1] * q[5] + y[2] * q[8] + y[3] * q[11],
@@ -267,7 +274,7 @@ class GalerkinMultigrid:
                     galerkin_first_level,
                     dim=lvl.gather.count * 16,
                     inputs=[lvl.gather.owner, lvl.gather.start, lvl.gather.end, lvl.gather.items,
-                            self.fine_rows, self.fine_cols, A.values, self.homogeneous],
+                            self.fine_rows, self.fine_cols, A.values, self.homogeneous, self.model.fixed],
                     outputs=[lvl.flat_values],
                     device=self.device,
                 )
@@ -303,7 +310,7 @@ class GalerkinMultigrid:
             device=self.device,
         )
         self._cycle_coarse(0)
-        wp.launch(prolong_first_level, dim=A.nrow, inputs=[first.handle_of, self.homogeneous, first.x], outputs=[x], device=self.device)
+        wp.launch(prolong_first_level, dim=A.nrow, inputs=[first.handle_of, self.homogeneous, self.model.fixed, first.x], outputs=[x], device=self.device)
         self.fine_smoother.smooth(A, b, x, opt.post_sweeps)
 
     def _cycle_coarse(self, k: int):

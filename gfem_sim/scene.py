@@ -71,6 +71,8 @@ class Scene:
     resolution: int
     source: dict = field(repr=False)
     mesh_spec: dict = field(repr=False, default_factory=dict)
+    constrained: np.ndarray | None = None
+    """Dirichlet components (node_count, 3) bool; `fixed_mask` is the nodes held in all three."""
     fixed_velocity: np.ndarray | None = None
     """Velocity imposed on each Dirichlet node [m/s], (node_count, 3): zero for `fixed`, the
     region's velocity for `moving` (a clamp pulling, a striker pressing)."""
@@ -83,7 +85,8 @@ class Scene:
     "opening": {"a": mask, "b": mask, "axis": 0}} (see metrics.probe_values)."""
 
     def build_model(self, device=None):
-        return build_model(self.mesh, self.material, self.fixed_mask, self.gravity, device=device,
+        constraints = self.fixed_mask if self.constrained is None else self.constrained
+        return build_model(self.mesh, self.material, constraints, self.gravity, device=device,
                            fracture_radius=self.fracture_radius)
 
     def make_control(self, model):
@@ -343,9 +346,15 @@ def load_scene(name_or_path, resolution=None) -> Scene:
     fixed = data.get("fixed", [])
     if not isinstance(fixed, list):
         raise SceneError("fixed must be a list of region selectors")
-    mask = np.zeros(mesh.node_count, bool)
+    constrained = np.zeros((mesh.node_count, 3), bool)
     for i, selector in enumerate(fixed):
-        mask |= select_nodes(mesh.vertices, selector, f"fixed[{i}]")
+        selector = dict(_mapping(selector, f"fixed[{i}]"))
+        components = selector.pop("components", ["x", "y", "z"])
+        if not isinstance(components, list) or not components or not set(components) <= set(_AXES):
+            raise SceneError(f"fixed[{i}].components must be a non-empty list drawn from x, y, z, got {components!r}")
+        nodes = select_nodes(mesh.vertices, selector, f"fixed[{i}]")
+        for c in components:
+            constrained[nodes, _AXES[c]] = True
     moving = data.get("moving", [])
     if not isinstance(moving, list):
         raise SceneError("moving must be a list of {region: selector, velocity: [vx, vy, vz]}")
@@ -354,7 +363,7 @@ def load_scene(name_or_path, resolution=None) -> Scene:
         item = _mapping(item, f"moving[{i}]", {"region", "velocity"})
         nodes = select_nodes(mesh.vertices, _require(item, "region", f"moving[{i}]"), f"moving[{i}].region")
         velocity[nodes] = _vector3(_require(item, "velocity", f"moving[{i}]"), f"moving[{i}].velocity")
-        mask |= nodes
+        constrained[nodes] = True
     fracture = _mapping(data.get("fracture", {}), "fracture", {"radius"})
     radius = _number(fracture.get("radius", 0.0), "fracture.radius", minimum=0.0)
     if fracture and material.tensile_strength is None:
@@ -373,10 +382,11 @@ def load_scene(name_or_path, resolution=None) -> Scene:
     metrics = data.get("metrics", [])
     if not isinstance(metrics, list) or not set(metrics) <= _METRICS:
         raise SceneError(f"metrics must be a list drawn from {sorted(_METRICS)}, got {metrics!r}")
-    if mask.all():
-        raise SceneError("fixed/moving regions select every node: nothing left to simulate")
-    return Scene(name, mesh, material, mask, gravity, dt, steps, solver, list(metrics), target, data, dict(mesh_spec),
-                 fixed_velocity=velocity if moving else None, fracture_radius=radius, probes=probes, tools=tools)
+    if constrained.all():
+        raise SceneError("fixed/moving regions hold every node: nothing left to simulate")
+    return Scene(name, mesh, material, constrained.all(axis=1), gravity, dt, steps, solver, list(metrics), target, data,
+                 dict(mesh_spec), constrained=constrained, fixed_velocity=velocity if moving else None,
+                 fracture_radius=radius, probes=probes, tools=tools)
 
 
 def _tools(spec, mesh, material) -> list:

@@ -223,11 +223,11 @@ class SolverImplicit:
 
     def reaction_forces(self, state: State) -> np.ndarray:
         """Force the Dirichlet constraints exert on each node [N], (node_count, 3), quasi-statically:
-        f_int(x) - m g (inertia of the constrained nodes neglected); zero on free nodes."""
+        f_int(x) - m g (inertia of the constrained nodes neglected); zero on free components."""
         self._damage = state.damage
         self.elastic_energy(state.positions)
         f = self.f_int.numpy() - self.model.mass_host[:, None] * self.model.gravity
-        f[~self.model.fixed_mask] = 0.0
+        f[~self.model.constrained] = 0.0
         return f
 
     def elastic_energy(self, positions: wp.array, control: Control | None = None) -> float:
@@ -280,7 +280,7 @@ class SolverImplicit:
         """
         model = self.model
         n, device = model.node_count, model.device
-        free = ~model.fixed_mask
+        free = ~model.constrained  # (n, 3): the components the solve moves
         m = model.mass_host[:, None]
         load = m * model.gravity + control.external_force.numpy()
         load_norm = max(np.linalg.norm(load[free]), 1e-300)

@@ -175,3 +175,26 @@ def test_cuda_graph_step_matches_cpu():
             assert solver.use_cuda_graph and len(solver._graphs) == 2
     diff = np.abs(results["cpu"] - results["cuda:0"]).max() / np.abs(results["cpu"]).max()
     assert diff < 1e-9
+
+
+def test_sliding_constraints_give_uniaxial_stress(device):
+    """Symmetry planes held in their normal component only and the top pressed 5 % down: the
+    corotated body is in exact uniaxial stress, so its sides bulge by nu * 5 % (Poisson), with
+    lam_lateral = 1 - nu (lam_z - 1) for this energy at any strain."""
+    m = mesh.box((0.1, 0.1, 0.1), (4, 4, 4))
+    X = m.vertices
+    held = np.zeros((m.node_count, 3), bool)
+    held[X[:, 0] < 1e-9, 0] = True
+    held[X[:, 1] < 1e-9, 1] = True
+    held[X[:, 2] < 1e-9, 2] = True
+    top = X[:, 2] > 0.1 - 1e-9
+    held[top, 2] = True
+    nu = 0.3
+    model = build_model(m, Material("corotated", 1.0e5, nu, 1000.0), held, gravity=(0.0, 0.0, 0.0), device=device)
+    start = X.copy()
+    start[top, 2] = 0.095
+    state = State(model, start)
+    assert SolverDirect(model).solve_static(state, Control(model))["converged"]
+    lateral = 1.0 - nu * (0.95 - 1.0)
+    expected = X * np.array([lateral, lateral, 0.95])
+    assert np.abs(state.positions.numpy() - expected).max() < 1e-10
