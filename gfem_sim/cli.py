@@ -24,11 +24,43 @@ def _progress(message: str) -> None:
     print(f"[gfem] {message}", file=sys.stderr, flush=True)
 
 
+def indentation_tool(scene, shape: str, radius: float, depth: float):
+    """A tool above the middle of the scene's top face, `depth` [m] into it (tip below the
+    surface), and its velocity (zero): the Hertz indentation set-up."""
+    from .contact import Tool
+
+    lo, hi = scene.mesh.bounds
+    centre = 0.5 * (lo + hi)
+    X, edges = scene.mesh.vertices, scene.mesh.edges
+    top = X[:, 2].max()
+    # Penalty stiffness and smoothing from the element size where the tool touches (the block is
+    # graded): kappa = 100 E / h keeps the penetration about 1 % of the local strain over h.
+    mid = 0.5 * (X[edges[:, 0]] + X[edges[:, 1]])
+    near = np.linalg.norm(mid - np.array([centre[0], centre[1], top]), axis=1) < 2.0 * radius
+    lengths = np.linalg.norm(X[edges[:, 1]] - X[edges[:, 0]], axis=1)
+    h = float(np.median(lengths[near])) if near.any() else float(lengths.mean())
+    kappa = 100.0 * scene.material.youngs_modulus / h
+    # A capsule or blade lies along y (tool x axis turned 90 degrees about z).
+    q = [0.0, 0.0, 0.0, 1.0] if shape == "sphere" else [0.0, 0.0, 0.7071067811865476, 0.7071067811865476]
+    return Tool(shape, radius, 0.0 if shape == "sphere" else radius * 2, kappa, smoothing=0.05 * h,
+                position=np.array([centre[0], centre[1], top + radius - depth]), orientation=np.array(q))
+
+
+def hertz_force(scene, radius: float, depth: float) -> float:
+    """F = 4/3 E* sqrt(R) d^(3/2) [N], E* = E / (1 - nu^2) (rigid sphere on an elastic half-space)."""
+    e_star = scene.material.youngs_modulus / (1.0 - scene.material.poisson_ratio ** 2)
+    return 4.0 / 3.0 * e_star * np.sqrt(radius) * max(depth, 0.0) ** 1.5
+
+
 def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, preset=None,
-              resolution=None, static=False, dt=None, progress=True, csv_path=None) -> dict:
+              resolution=None, static=False, dt=None, progress=True, csv_path=None,
+              tool=None, tool_radius=0.005, indent=None) -> dict:
     """Simulate a scene headless and return the summary `gfem run --json` prints.
 
     csv_path: also write one row per step (time, damaged edges, probes, tool forces) there.
+    tool, tool_radius, indent: press a tool ("sphere", "capsule", "blade") of that radius [m]
+    `indent` [m] into the middle of the top face: at once with --static (reports force_n and,
+    for a sphere, hertz_force_n), or descending steadily to that depth over the steps.
     """
     import warp as wp
 
@@ -47,6 +79,11 @@ def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, pr
     sim = scene.make_solver(model, name=solver_name, grid=grid, preset=preset)
     state_0, state_1 = State(model), State(model)
     control = scene.make_control(model)
+    indenter = None
+    if tool is not None:
+        if indent is None or not indent > 0.0:
+            raise GfemError("--tool needs --indent DEPTH (metres, > 0)")
+        indenter = indentation_tool(scene, tool, tool_radius, indent)
     result = {
         "scene": scene.name,
         "device": str(dev),
@@ -59,14 +96,27 @@ def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, pr
     step_ms = []
     if static:
         t0 = time.perf_counter()
-        info = sim.solve_static(state_0, control)
+        if indenter is not None:
+            # Press in four increments: each Newton solve then starts near its answer.
+            from dataclasses import replace as _replace
+
+            for k in range(1, 5):
+                control.set_tools([_replace(indenter, position=indenter.position + np.array([0.0, 0.0, (1 - k / 4) * indent]))])
+                info = sim.solve_static(state_0, control, tol=1e-9)
+        else:
+            info = sim.solve_static(state_0, control)
         result.update(static=True, steps=0, static_iterations=info["iterations"], static_residual=info["residual"],
                       static_converged=info["converged"], solve_ms=1e3 * (time.perf_counter() - t0))
     else:
         last_report = time.perf_counter()
         rows = []
         for k in range(steps):
-            if scene.tools:
+            if indenter is not None:
+                from dataclasses import replace as _replace
+
+                lift = (1.0 - (k + 1) / steps) * indent
+                control.set_tools([_replace(indenter, position=indenter.position + np.array([0.0, 0.0, lift]))])
+            elif scene.tools:
                 control.set_tools(scene.tools_at((k + 1) * dt))  # backward Euler: end-of-step pose
             wp.synchronize_device(dev)
             t0 = time.perf_counter()
@@ -88,9 +138,14 @@ def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, pr
     result["step_ms_median"] = float(np.median(step_ms)) if step_ms else None
     result["steps_per_s"] = 1e3 / result["step_ms_median"] if step_ms else None
     result.update(scene_metrics(scene, positions, state_0.damage.numpy()))
-    if scene.tools:
-        force, _, _ = sim.contact_wrench(state_0, control)
+    if scene.tools or indenter is not None:
+        force, torque, _ = sim.contact_wrench(state_0, control)
         result["tool_force_n"] = force.tolist()
+        result["tool_torque_nm"] = torque.tolist()
+    if indenter is not None:
+        result.update(tool=tool, tool_radius_m=tool_radius, indent_m=indent, force_n=float(force[0][2]))
+        if tool == "sphere":
+            result["hertz_force_n"] = hertz_force(scene, tool_radius, indent)
     return result
 
 
@@ -126,7 +181,8 @@ def _summary(result: dict) -> str:
     else:
         lines.append(f"  {result['steps']} steps of {result['dt']} s: median {result['step_ms_median']:.2f} ms/step "
                      f"({result['steps_per_s']:.1f} steps/s)" if result["steps"] else "  0 steps")
-    for key in ("tip_deflection_m", "analytic_tip_deflection_m", "volume_change", "pieces", "debris_nodes", "damaged_edges"):
+    for key in ("tip_deflection_m", "analytic_tip_deflection_m", "volume_change", "pieces", "debris_nodes", "damaged_edges",
+                "force_n", "hertz_force_n"):
         if key in result:
             lines.append(f"  {key}: {result[key]:.6g}" if isinstance(result[key], float) else f"  {key}: {result[key]}")
     if "tip_deflection_m" in result and result["static"]:
@@ -152,6 +208,9 @@ def _add_run(sub):
     p.add_argument("--static", action="store_true", help="solve for static equilibrium instead of stepping")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--csv", help="write one row per step (time, damage, probes, tool forces) to this CSV file")
+    p.add_argument("--tool", choices=["sphere", "capsule", "blade"], help="press a tool into the top face (with --indent)")
+    p.add_argument("--tool-radius", type=float, default=0.005, help="tool radius [m] (default 0.005)")
+    p.add_argument("--indent", type=float, help="indentation depth [m] of --tool")
 
 
 def _cmd_run(args) -> int:
@@ -161,7 +220,8 @@ def _cmd_run(args) -> int:
     sink = sys.stderr if args.json else sys.stdout
     with contextlib.redirect_stdout(sink):  # Warp's compile messages must not mix with the JSON
         result = run_scene(args.scene, steps=args.steps, device=args.device, solver=args.solver, grid=args.grid,
-                           preset=args.preset, resolution=resolution, static=args.static, dt=args.dt, csv_path=args.csv)
+                           preset=args.preset, resolution=resolution, static=args.static, dt=args.dt, csv_path=args.csv,
+                           tool=args.tool, tool_radius=args.tool_radius, indent=args.indent)
     if args.json:
         print(json.dumps(_jsonable(result)))
     else:

@@ -1,15 +1,19 @@
 """Rigid tools in contact with the tissue, inside the implicit step.
 
-Each node i that penetrates a tool feels the penalty energy E_i = 1/2 k_i phi_i^2, with phi_i < 0
-the signed distance to the tool's surface and k_i = kappa A_i (kappa [N/m^3]: pressure per metre
+Each node i that penetrates a tool feels a penalty energy E_i(phi_i), phi_i < 0 the signed
+distance to the tool's surface, with stiffness k_i = kappa A_i (kappa [N/m^3]: pressure per metre
 of penetration; A_i [m^2]: the node's share of the surface, so a uniform pressure is reproduced
-whatever the mesh). Its gradient and Hessian enter f_int and K of the Newton system like the
-elastic ones, so a stiff contact does not destabilise the step (it is implicit, not an
-after-thought correction):
+whatever the mesh). E is quadratic, 1/2 k (phi + eps/2)^2 + k eps^2/24, beyond a smoothing depth
+eps and cubic, -k phi^3 / (6 eps), within it, so it is twice continuously differentiable: the
+stiffness ramps in over eps instead of switching on, which Newton's method (and a haptic device)
+needs at the edge of the contact zone. Its gradient and Hessian enter f_int and K of the Newton
+system like the elastic ones, so a stiff contact does not destabilise the step (it is implicit,
+not an after-thought correction):
 
-    f_i = -k_i phi_i n_i                 (n = grad phi, pushing the node out of the tool)
-    K_i = k_i n n^T + k_i phi Hess(phi)  (the second term is negative semi-definite inside a
-                                          convex tool and is dropped when projecting: PSD)
+    f_i = -E'(phi) n_i                   (n = grad phi: it pushes the node out of the tool)
+    K_i = E''(phi) n n^T + E'(phi) Hess(phi)   (E' <= 0, so the second term is negative
+                                          semi-definite for a convex tool; dropped when
+                                          projecting, which keeps K PSD)
 
 Friction is not modelled: contact forces are normal to the tool surface (frictionless).
 The wrench on the tool is minus the sum of the contact forces on the nodes (Newton's third law),
@@ -44,6 +48,7 @@ class ToolData:
     radius: wp.float64
     half_length: wp.float64
     stiffness: wp.float64
+    smoothing: wp.float64
     position: wp.vec3d
     rotation: wp.mat33d
 
@@ -70,6 +75,8 @@ class Tool:
     radius: float = 0.005
     half_length: float = 0.0
     stiffness: float = 1.0e9
+    smoothing: float = 1.0e-4
+    """eps [m]: depth over which the contact stiffness ramps in (C2 penalty)."""
     position: np.ndarray = field(default_factory=lambda: np.zeros(3))
     orientation: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))
     """Unit quaternion (x, y, z, w)."""
@@ -77,7 +84,7 @@ class Tool:
     def __post_init__(self):
         if self.shape not in TOOL_SHAPES:
             raise GfemError(f"tool.shape is {self.shape!r}; allowed: {', '.join(TOOL_SHAPES)}")
-        for name in ("radius", "stiffness"):
+        for name in ("radius", "stiffness", "smoothing"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise GfemError(f"tool.{name} is {v}; it must be a finite number > 0")
@@ -97,6 +104,7 @@ class Tool:
         d.radius = float(self.radius)
         d.half_length = float(self.half_length) if self.shape != "sphere" else 0.0
         d.stiffness = float(self.stiffness)
+        d.smoothing = float(self.smoothing)
         d.position = wp.vec3d(*self.position)
         d.rotation = wp.mat33d(*self.rotation.ravel())
         return d
@@ -138,6 +146,15 @@ def tool_distance(tool: ToolData, x: wp.vec3d):
     return dist - tool.radius, tool.rotation * n_local, tool.position + tool.rotation * core, dist, on_cylinder
 
 
+@wp.func
+def penalty(phi: wp.float64, k: wp.float64, eps: wp.float64):
+    """(E, dE/dphi, d2E/dphi2) of the C2 penalty for phi < 0 (see the module docstring)."""
+    if phi >= -eps:
+        return -k * phi * phi * phi / (wp.float64(6.0) * eps), -k * phi * phi / (wp.float64(2.0) * eps), -k * phi / eps
+    q = phi + wp.float64(0.5) * eps
+    return wp.float64(0.5) * k * q * q + k * eps * eps / wp.float64(24.0), k * q, k
+
+
 @wp.kernel
 def accumulate_contact(
     x: wp.array(dtype=wp.vec3d),
@@ -165,17 +182,17 @@ def accumulate_contact(
         tool = tools[k]
         phi, n, core, dist, on_cylinder = tool_distance(tool, x[i])
         if phi < wp.float64(0.0):
-            kc = tool.stiffness * area[i]
-            wp.atomic_add(energy, 0, wp.float64(0.5) * kc * phi * phi)
-            wp.atomic_add(f_int, i, (kc * phi) * n)
-            K = kc * wp.outer(n, n)
+            e, de, dde = penalty(phi, tool.stiffness * area[i], tool.smoothing)
+            wp.atomic_add(energy, 0, e)
+            wp.atomic_add(f_int, i, de * n)
+            K = dde * wp.outer(n, n)
             if project == 0 and dist > wp.float64(1.0e-14):
-                # phi Hess(phi): Hess(|r|) = (I - n n^T) / |r| (minus the axis direction on a cylinder)
-                P = wp.identity(3, dtype=wp.float64) - wp.outer(n, n)
+                # E' Hess(phi): Hess(|r|) = (I - n n^T) / |r| (minus the axis direction on a cylinder)
+                Pt = wp.identity(3, dtype=wp.float64) - wp.outer(n, n)
                 if on_cylinder != 0:
                     axis = tool.rotation[:, 0]
-                    P = P - wp.outer(axis, axis)
-                K = K + (kc * phi / dist) * P
+                    Pt = Pt - wp.outer(axis, axis)
+                K = K + (de / dist) * Pt
             wp.atomic_add(kw, i, K * w[i])
             if blocks.shape[0] > 0:
                 wp.atomic_add(blocks, diag_index[i], hessian_scale * (P * K * P))
@@ -202,9 +219,35 @@ def contact_wrench(
             tool = tools[k]
             phi, n, core, dist, on_cylinder = tool_distance(tool, x[i])
             if phi < wp.float64(0.0):
-                f_node = (-tool.stiffness * area[i] * phi) * n
+                e, de, dde = penalty(phi, tool.stiffness * area[i], tool.smoothing)
+                f_node = -de * n
                 total = total + f_node
                 contact_point = x[i] - phi * n
                 wp.atomic_add(force, k, -f_node)
                 wp.atomic_add(torque, k, wp.cross(contact_point - tool.position, -f_node))
     node_force[i] = total
+
+
+@wp.kernel
+def contact_node_stiffness(
+    x: wp.array(dtype=wp.vec3d),
+    area: wp.array(dtype=wp.float64),
+    fixed: wp.array(dtype=wp.int32),
+    tools: wp.array(dtype=ToolData),
+    tool: int,
+    stiffness: wp.array(dtype=wp.mat33d),
+    contact_point: wp.array(dtype=wp.vec3d),
+):
+    """Per node, d(contact force on the node)/d(tool translation) = E''(phi) n n^T [N/m] for one
+    tool (zero where the node is not in contact), and its contact point on the tool surface."""
+    i = wp.tid()
+    K = wp.mat33d()
+    c = x[i]
+    if fixed[i] != 7:
+        phi, n, core, dist, on_cylinder = tool_distance(tools[tool], x[i])
+        if phi < wp.float64(0.0):
+            e, de, dde = penalty(phi, tools[tool].stiffness * area[i], tools[tool].smoothing)
+            K = dde * wp.outer(n, n)
+            c = x[i] - phi * n
+    stiffness[i] = K
+    contact_point[i] = c

@@ -35,6 +35,8 @@ __all__ = [
     "TetMesh",
     "validate",
     "box",
+    "graded_axis",
+    "tensor_box",
     "beam",
     "sphere",
     "cells_for_tet_count",
@@ -661,6 +663,47 @@ def box(size=(1.0, 1.0, 1.0), cells=(4, 4, 4), origin=(0.0, 0.0, 0.0)) -> TetMes
     cells = _positive_triple("box cells", cells, integer=True)
     origin = _finite_point("box origin", origin)
     return validate(_lattice_points(origin, size, cells), _kuhn_tets(cells))
+
+
+def graded_axis(lo: float, hi: float, cells: int, focus: float | None = None, ratio: float = 1.0) -> np.ndarray:
+    """cells + 1 increasing coordinates from lo to hi [m].
+
+    With `focus` in [lo, hi] and ratio > 1, cell sizes grow geometrically away from the focus, the
+    outermost cell `ratio` times the one at the focus (cells split between the two sides in
+    proportion to their lengths); ratio = 1 gives uniform spacing.
+    """
+    if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo) or int(cells) < 1 or not ratio >= 1.0:
+        raise MeshError(f"graded axis needs lo < hi, cells >= 1 and ratio >= 1, got {lo}, {hi}, {cells}, {ratio}")
+    cells = int(cells)
+    if focus is None or ratio == 1.0:
+        return lo + (hi - lo) * np.arange(cells + 1) / cells
+    if not lo <= focus <= hi:
+        raise MeshError(f"graded axis focus {focus} lies outside [{lo}, {hi}]")
+
+    def side(length, n):  # n cells growing from the focus outwards
+        if n == 0 or length == 0.0:
+            return np.zeros(0)
+        r = ratio ** (1.0 / max(n - 1, 1)) if n > 1 else 1.0
+        h = r ** np.arange(n)
+        return np.cumsum(h / h.sum() * length)
+
+    left, right = focus - lo, hi - focus
+    n_left = int(round(cells * left / (hi - lo)))
+    n_left = min(max(n_left, 1 if left > 0 else 0), cells - (1 if right > 0 else 0))
+    coords = np.concatenate([focus - side(left, n_left)[::-1], [focus], focus + side(right, cells - n_left)])
+    coords[0], coords[-1] = lo, hi
+    return np.unique(coords)
+
+
+def tensor_box(xs, ys, zs) -> TetMesh:
+    """Box on a tensor-product lattice with the given increasing node coordinates per axis [m]
+    (e.g. from `graded_axis`), 6 Kuhn tets per cell."""
+    axes = [np.asarray(a, dtype=float) for a in (xs, ys, zs)]
+    for name, a in zip("xyz", axes):
+        if a.ndim != 1 or a.shape[0] < 2 or not np.all(np.isfinite(a)) or np.any(np.diff(a) <= 0):
+            raise MeshError(f"tensor_box {name} coordinates must be >= 2 finite, strictly increasing values")
+    points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    return validate(points, _kuhn_tets(np.array([a.shape[0] - 1 for a in axes])))
 
 
 def beam(length: float, width: float, height: float, cells=None, origin=None) -> TetMesh:

@@ -205,12 +205,22 @@ def _build_mesh(spec: dict, target: int, base: Path) -> meshes.TetMesh:
         L, W, H = (_number(_require(spec, k, "mesh"), f"mesh.{k}", positive=True) for k in ("length", "width", "height"))
         return meshes.beam(L, W, H, cells=meshes.cells_for_tet_count(target, aspect=(L, W, H)))
     if kind == "box":
-        _mapping(spec, "mesh", {"type", "size", "origin", "remove"})
+        _mapping(spec, "mesh", {"type", "size", "origin", "remove", "grading"})
         size = _vector3(_require(spec, "size", "mesh"), "mesh.size")
         if np.any(size <= 0):
             raise SceneError(f"mesh.size must be positive, got {size.tolist()}")
         origin = _vector3(spec.get("origin", [0, 0, 0]), "mesh.origin")
-        return _remove_tets(meshes.box(size, meshes.cells_for_tet_count(target, aspect=tuple(size)), origin), spec.get("remove", []))
+        cells = meshes.cells_for_tet_count(target, aspect=tuple(size))
+        if "grading" in spec:
+            # Cells shrink towards a focus point (where a tool touches), growing `ratio`-fold outwards.
+            g = _mapping(spec["grading"], "mesh.grading", {"focus", "ratio"})
+            focus = _vector3(_require(g, "focus", "mesh.grading"), "mesh.grading.focus")
+            ratio = _number(g.get("ratio", 4.0), "mesh.grading.ratio", minimum=1.0)
+            axes = [meshes.graded_axis(origin[i], origin[i] + size[i], cells[i], focus[i], ratio) for i in range(3)]
+            box = meshes.tensor_box(*axes)
+        else:
+            box = meshes.box(size, cells, origin)
+        return _remove_tets(box, spec.get("remove", []))
     if kind == "sphere":
         _mapping(spec, "mesh", {"type", "radius", "center"})
         r = _number(_require(spec, "radius", "mesh"), "mesh.radius", positive=True)

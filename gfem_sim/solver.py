@@ -221,6 +221,51 @@ class SolverImplicit:
         n = control.tool_count
         return force.numpy()[:n], torque.numpy()[:n], node_force.numpy()
 
+    def contact_stiffness(self, state: State, control: Control, dt: float, tool: int = 0):
+        """The local contact model of `tool` at `state` for the haptic loop (haptics.py).
+
+        Returns a LocalContactModel: the wrench on the tool and its derivative with respect to the
+        tool's translation, including the tissue's response over one step: moving the tool by dp
+        pushes the contact nodes by K_c dp, the tissue answers with dx = dt^2 A^-1 K_c dp (A the
+        step's system matrix, solved with this solver's own linear solver, as the next step will),
+        and the force changes by -sum K_c (dp - dx). Three linear solves.
+        """
+        from .contact import contact_node_stiffness
+        from .haptics import LocalContactModel
+
+        model = self.model
+        n, device = model.node_count, model.device
+        if not 0 <= tool < control.tool_count:
+            raise SolverError(f"tool {tool} is not among the {control.tool_count} tools of this control")
+        force, torque, _ = self.contact_wrench(state, control)
+        Kc = wp.zeros(n, dtype=wp.mat33d, device=device)
+        points = wp.zeros(n, dtype=wp.vec3d, device=device)
+        wp.launch(contact_node_stiffness, dim=n, inputs=[state.positions, model.contact_area, model.fixed, control.tool_data, tool],
+                  outputs=[Kc, points], device=device)
+        Kc_np = Kc.numpy()
+        active = np.flatnonzero(np.abs(Kc_np).reshape(n, -1).max(axis=1) > 0.0)
+        p = control.tools[tool].position
+        K = np.zeros((3, 3))
+        Kt = np.zeros((3, 3))
+        if active.size:
+            mat = model.material
+            self._damage = state.damage
+            self._assemble(state.positions, self._zeros, dt * dt + dt * mat.rayleigh_beta, 1.0 + dt * mat.rayleigh_alpha,
+                           control, state.velocities, force_scale=dt, inertia_scale=1.0)
+            self.linear.prepare(self.A)
+            free = (~model.constrained).astype(np.float64)
+            lever = points.numpy()[active] - p
+            for a in range(3):
+                push = Kc_np[:, :, a] * free  # force on each node per unit tool motion along a
+                self.b.assign(push)
+                self.dv.zero_()
+                self.linear.solve(self.A, self.b, self.dv)
+                relative = np.eye(3)[a] - dt * dt * self.dv.numpy()[active]  # dp - dx per node
+                node_df = np.einsum("nij,nj->ni", Kc_np[active], relative)
+                K[:, a] = -node_df.sum(axis=0)
+                Kt[:, a] = -np.cross(lever, node_df).sum(axis=0)
+        return LocalContactModel(position=np.array(p, float), force=force[tool], torque=torque[tool], stiffness=K, torque_stiffness=Kt)
+
     def reaction_forces(self, state: State) -> np.ndarray:
         """Force the Dirichlet constraints exert on each node [N], (node_count, 3), quasi-statically:
         f_int(x) - m g (inertia of the constrained nodes neglected); zero on free components."""
@@ -271,19 +316,21 @@ class SolverImplicit:
 
     # -- static equilibrium -----------------------------------------------------------------------
     def solve_static(self, state: State, control: Control, tol: float = 1e-10, max_iterations: int = 50) -> dict:
-        """Newton with a backtracking line search on Pi(x) = E(x) - x.(M g + f_ext); moves `state`.
+        """Newton with a backtracking line search on Pi(x) = E(x) - x.(M g + f_ext) (E including
+        the contact energy of `control`'s tools); moves `state`.
 
-        Converged when the free-node force residual |M g + f_ext - f_int| is below tol times the
-        applied load, or when the Newton step has shrunk to rounding of the positions (1e-13 of the
-        body size): for stiff bodies the residual cannot drop further, since a position rounding
-        error dx already costs K dx of force. Returns {"iterations", "residual", "converged"}.
+        Converged when the free-component force residual |M g + f_ext - f_int| is below tol times
+        the force scale (the larger of the applied load and the internal forces: a tool pressing a
+        body without gravity applies no load, yet forces balance), or when the Newton step has
+        shrunk to rounding of the positions (1e-13 of the body size): for stiff bodies the
+        residual cannot drop further, since a position rounding error dx already costs K dx of
+        force. Returns {"iterations", "residual", "converged"}.
         """
         model = self.model
         n, device = model.node_count, model.device
         free = ~model.constrained  # (n, 3): the components the solve moves
         m = model.mass_host[:, None]
         load = m * model.gravity + control.external_force.numpy()
-        load_norm = max(np.linalg.norm(load[free]), 1e-300)
         size = _body_size(model)
 
         def potential(x_np):
@@ -302,8 +349,11 @@ class SolverImplicit:
             for it in range(1, max_iterations + 1):
                 wp.copy(self.x_lin, state.positions)
                 self._newton_direction(assemble)
-                residual = np.linalg.norm(self.b.numpy()[free]) / load_norm
+                b = self.b.numpy()[free]
                 dx = self.dv.numpy()
+                self.elastic_energy(self.x_lin)  # elastic forces alone (no contact) set the scale
+                scale = max(np.linalg.norm(load[free]), np.linalg.norm(self.f_int.numpy()[free]), 1e-300)
+                residual = np.linalg.norm(b) / scale
                 if residual <= tol or np.abs(dx).max() <= 1e-13 * size:
                     return {"iterations": it - 1, "residual": float(residual), "converged": True}
                 x0 = state.positions.numpy()

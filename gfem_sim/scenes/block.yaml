@@ -2,11 +2,17 @@
 # top face at z = 0: the indentation scene (a tool pressed into the top face).
 name: block
 description: Soft-tissue block on a rigid table, top face at z = 0 (indentation scene).
-mesh: {type: box, size: [0.1, 0.1, 0.05], origin: [-0.05, -0.05, -0.05]}
+mesh:  # cells shrink towards the top centre, where tools press (16x smaller than at the sides)
+  type: box
+  size: [0.1, 0.1, 0.05]
+  origin: [-0.05, -0.05, -0.05]
+  grading: {focus: [0.0, 0.0, 0.0], ratio: 16.0}
 material: {model: neohookean, youngs_modulus: 1.0e4, poisson_ratio: 0.45, density: 1000.0}
 fixed:
   - slab: {axis: z, end: min, thickness: 1.0e-6}
-gravity: [0.0, 0.0, -9.81]
+# No gravity: the table carries the block's weight, and indentation depths are then measured from
+# the rest surface, as Hertz's solution assumes.
+gravity: [0.0, 0.0, 0.0]
 dt: 0.01
 steps: 100
 solver: {name: multigrid, grid: 50/all, preset: paper}

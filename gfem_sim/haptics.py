@@ -1,0 +1,143 @@
+"""The 1 kHz force model between simulation steps, and how it stays passive.
+
+The simulation steps at 100-500 Hz; a haptic device needs a force every millisecond. After each
+step the solver provides, at the tool position x0, the force f0 and torque t0 on the tool and
+their derivatives with respect to the tool's translation (`SolverImplicit.contact_stiffness`):
+the tissue's response is included, K = dF/dx of the NEXT step (the contact nodes move too), so
+the model renders the tissue's stiffness rather than the far stiffer contact penalty. Between
+steps the device reads
+
+    f(x) = f0 + K clamp(x - x0),     t(x) = t0 + Kt clamp(x - x0)
+
+Safety and passivity (no energy created), in that order:
+  * K is symmetrised and projected to negative semi-definite (a restoring spring): f(x) is then
+    the gradient of a potential, so over any closed path of the tool within one step the model
+    does no net work on the user.
+  * The extrapolation is limited to |x - x0| <= max_extrapolation [m] (the distance the tool can
+    plausibly travel in one step): beyond it the force saturates instead of growing without the
+    simulation having seen that pose.
+  * Contact only pushes: the component of f along the direction of f0 is kept >= 0 (a tool
+    pulled out of the tissue feels the force fade to zero, never suction).
+  * The magnitude is capped at max_force [N] (the device's limit).
+  * A time-domain passivity observer/controller (Hannaford and Ryu 2002) watches the energy the
+    rendered force puts into the user's hand, E_out = sum f . dx, against what the environment
+    has absorbed: when the model's updates between steps would have created energy, the
+    controller adds exactly the damping that dissipates the excess in that tick.
+  * A non-finite model (a diverged step) is never rendered: the force ramps to zero over
+    `fade_time` instead.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["HapticModel", "LocalContactModel"]
+
+
+@dataclass
+class LocalContactModel:
+    """What one simulation step hands to the haptic loop (world frame, SI units)."""
+
+    position: np.ndarray
+    """Tool position x0 at the step [m], (3,)."""
+    force: np.ndarray
+    """Force on the tool f0 [N], (3,)."""
+    torque: np.ndarray
+    """Torque on the tool about its origin t0 [N m], (3,)."""
+    stiffness: np.ndarray
+    """dF/dx [N/m], (3, 3)."""
+    torque_stiffness: np.ndarray
+    """dT/dx [N], (3, 3)."""
+    time: float = 0.0
+    """Simulation time of the step [s]."""
+
+
+def _restoring(K: np.ndarray) -> np.ndarray:
+    """Symmetric part of K projected onto negative semi-definite matrices."""
+    S = 0.5 * (K + K.T)
+    w, V = np.linalg.eigh(S)
+    return (V * np.minimum(w, 0.0)) @ V.T
+
+
+class HapticModel:
+    """Renders a force at the haptic rate from the latest LocalContactModel."""
+
+    def __init__(self, max_force: float = 10.0, max_extrapolation: float = 0.002, fade_time: float = 0.05):
+        self.max_force = float(max_force)
+        self.max_extrapolation = float(max_extrapolation)
+        self.fade_time = float(fade_time)
+        self.model: LocalContactModel | None = None
+        self._K = np.zeros((3, 3))
+        self._Kt = np.zeros((3, 3))
+        self._last_x = None
+        self._last_f = np.zeros(3)
+        self._energy = 0.0  # energy absorbed by the environment so far [J] (must stay >= 0)
+        self._fade_from = None
+        self.dissipated = 0.0
+        """Energy removed by the passivity controller [J] (diagnostics)."""
+
+    def update(self, model: LocalContactModel) -> None:
+        """A new step's model. A non-finite one starts a fade-out instead of being used."""
+        values = np.concatenate([np.ravel(v) for v in (model.position, model.force, model.torque, model.stiffness, model.torque_stiffness)])
+        if not np.all(np.isfinite(values)):
+            self._fade_from = (self._last_f.copy(), None)
+            return
+        self.model = model
+        self._K = _restoring(np.asarray(model.stiffness, float))
+        self._Kt = np.asarray(model.torque_stiffness, float)
+        self._fade_from = None
+
+    def _model_force(self, x: np.ndarray):
+        m = self.model
+        dx = x - m.position
+        n = np.linalg.norm(dx)
+        if n > self.max_extrapolation:
+            dx *= self.max_extrapolation / n
+        f = m.force + self._K @ dx
+        t = m.torque + self._Kt @ dx
+        f0n = np.linalg.norm(m.force)
+        if f0n > 0.0:
+            push = m.force / f0n
+            if f @ push < 0.0:  # contact only pushes
+                return np.zeros(3), np.zeros(3)
+        elif np.allclose(self._K, 0.0):
+            return np.zeros(3), np.zeros(3)
+        fn = np.linalg.norm(f)
+        if fn > self.max_force:
+            scale = self.max_force / fn
+            f, t = f * scale, t * scale
+        return f, t
+
+    def force(self, x, dt: float = 1e-3):
+        """(force [N], torque [N m]) on the tool at position x [m], one haptic tick of dt [s]."""
+        x = np.asarray(x, float)
+        if not np.all(np.isfinite(x)):
+            x = self._last_x if self._last_x is not None else np.zeros(3)
+        if self._fade_from is not None or self.model is None:
+            f = self._fade(dt)
+            t = np.zeros(3)
+        else:
+            f, t = self._model_force(x)
+        if self._last_x is not None:
+            step = x - self._last_x
+            # Energy flowing into the environment this tick (zero-order hold of the last force).
+            self._energy -= float(self._last_f @ step)
+            if self._energy < 0.0 and step @ step > 0.0:
+                # The environment gave back more than it took: damp the excess away now.
+                alpha = -self._energy / float(step @ step)
+                f = f - alpha * step
+                self.dissipated += -self._energy
+                self._energy = 0.0
+        self._last_x = x.copy()
+        self._last_f = f.copy()
+        return f, t
+
+    def _fade(self, dt: float) -> np.ndarray:
+        if self._fade_from is None:
+            return np.zeros(3)
+        f_start, elapsed = self._fade_from
+        elapsed = 0.0 if elapsed is None else elapsed + dt
+        self._fade_from = (f_start, elapsed)
+        return f_start * max(0.0, 1.0 - elapsed / self.fade_time)
