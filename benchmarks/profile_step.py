@@ -61,7 +61,7 @@ def profile(device_name, resolution, grid, preset, repeats):
         s0, s1 = s1, s0
 
     def assemble():
-        wp.launch(assembly.linearization_point, dim=n, inputs=[s0.positions, solver.v_k, dt, 0.0, 1], outputs=[solver.x_lin, solver.w], device=dev)
+        wp.launch(assembly.linearization_point, dim=n, inputs=[s0.positions, solver.v_k, dt, 0.0, 1], outputs=[solver.x_lin, solver.w, solver.x_end], device=dev)
         solver._assemble(solver.x_lin, solver.w, dt * dt, 1.0, control, s0.velocities, dt, 1.0)
 
     def prepare():

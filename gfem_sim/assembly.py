@@ -42,13 +42,19 @@ def linearization_point(
     first: int,
     x_lin: wp.array(dtype=wp.vec3d),
     w: wp.array(dtype=wp.vec3d),
+    x_end: wp.array(dtype=wp.vec3d),
 ):
+    """Where to linearise: x_lin (x_t in the first iteration, eq. 3); x_end = x_t + dt v_k is the
+    current iterate's end-of-step position. (Linearising the contact at x_end in the first
+    iteration was tried: with an exact linear solve it made resting contact chatter between two
+    states, so contact is linearised at x_lin like the elastic forces.)"""
     i = wp.tid()
+    x_end[i] = x_t[i] + dt * v_k[i]
     if first != 0:
         x_lin[i] = x_t[i]
         w[i] = (dt * dt + dt * beta) * v_k[i]
     else:
-        x_lin[i] = x_t[i] + dt * v_k[i]
+        x_lin[i] = x_end[i]
         w[i] = (dt * beta) * v_k[i]
 
 

@@ -19,10 +19,13 @@ Safety and passivity (no energy created), in that order:
   * Contact only pushes: the component of f along the direction of f0 is kept >= 0 (a tool
     pulled out of the tissue feels the force fade to zero, never suction).
   * The magnitude is capped at max_force [N] (the device's limit).
-  * A time-domain passivity observer/controller (Hannaford and Ryu 2002) watches the energy the
-    rendered force puts into the user's hand, E_out = sum f . dx, against what the environment
-    has absorbed: when the model's updates between steps would have created energy, the
-    controller adds exactly the damping that dissipates the excess in that tick.
+  * A time-domain passivity observer/controller (Hannaford and Ryu 2002) keeps the energy the
+    environment has absorbed through the device, E = -sum f . dx (zero-order hold), from going
+    negative: a tool pushed in stores energy that it may get back on the way out, but when the
+    model's updates between steps would return more than was put in, the controller adds exactly
+    a viscous force -b v (b at most max_damping, so it is never a spike) that dissipates the
+    excess over the next tick. That damping opposes the hand's motion, so on a fast exit it may
+    briefly pull: it is a dissipative port force, not contact suction.
   * A non-finite model (a diverged step) is never rendered: the force ramps to zero over
     `fade_time` instead.
 """
@@ -64,8 +67,12 @@ def _restoring(K: np.ndarray) -> np.ndarray:
 class HapticModel:
     """Renders a force at the haptic rate from the latest LocalContactModel."""
 
-    def __init__(self, max_force: float = 10.0, max_extrapolation: float = 0.002, fade_time: float = 0.05):
+    def __init__(self, max_force: float = 10.0, max_extrapolation: float = 0.002, fade_time: float = 0.05,
+                 max_damping: float = 5.0):
+        """max_force [N], max_extrapolation [m], fade_time [s], max_damping [N s/m] (the largest
+        damping the passivity controller may add: within what impedance devices render stably)."""
         self.max_force = float(max_force)
+        self.max_damping = float(max_damping)
         self.max_extrapolation = float(max_extrapolation)
         self.fade_time = float(fade_time)
         self.model: LocalContactModel | None = None
@@ -74,6 +81,7 @@ class HapticModel:
         self._last_x = None
         self._last_f = np.zeros(3)
         self._energy = 0.0  # energy absorbed by the environment so far [J] (must stay >= 0)
+        self._last_correction = np.zeros(3)
         self._fade_from = None
         self.dissipated = 0.0
         """Energy removed by the passivity controller [J] (diagnostics)."""
@@ -120,19 +128,28 @@ class HapticModel:
             t = np.zeros(3)
         else:
             f, t = self._model_force(x)
+        model_f = f.copy()
         if self._last_x is not None:
             step = x - self._last_x
-            # Energy flowing into the environment this tick (zero-order hold of the last force).
+            # Energy the environment absorbed over the last tick (zero-order hold of the last force)
+            # and what last tick's correction removed of it.
             self._energy -= float(self._last_f @ step)
+            self.dissipated -= float(self._last_correction @ step)
             if self._energy < 0.0 and step @ step > 0.0:
-                # The environment gave back more than it took: damp the excess away now.
-                alpha = -self._energy / float(step @ step)
-                f = f - alpha * step
-                self.dissipated += -self._energy
-                self._energy = 0.0
+                # It gave back more than it took: a damper b (force -b v) that removes the excess
+                # over the next tick if the hand keeps moving as it did; the observer books what it
+                # really removes then (nothing counted twice). b is capped at max_damping so the
+                # correction stays a smooth viscous force, never a spike; any rest carries over.
+                b = min(-self._energy * dt / float(step @ step), self.max_damping)
+                f = f - b * (step / dt)
+        fn = np.linalg.norm(f)
+        if fn > self.max_force:
+            f = f * (self.max_force / fn)
+        self._last_correction = f - model_f
         self._last_x = x.copy()
         self._last_f = f.copy()
         return f, t
+
 
     def _fade(self, dt: float) -> np.ndarray:
         if self._fade_from is None:

@@ -90,8 +90,46 @@ def _invert_diagonal12(values: wp.array(dtype=mat12d), diag_index: wp.array(dtyp
     dinv[i] = inverse_spd12(values[diag_index[i]])
 
 
-def block_inverse_diagonal(A, diag_index: wp.array, dinv: wp.array) -> None:
-    """dinv[i] = inverse of the diagonal block of row i of the BSR matrix A."""
+@wp.func
+def _offdiagonal_row_norm(offsets: wp.array(dtype=wp.int32), columns: wp.array(dtype=wp.int32), values: wp.array(dtype=Any), i: int):
+    # sum over j != i of |A_ij|_F (an upper bound of each block's spectral norm)
+    acc = wp.float64(0.0)
+    for k in range(offsets[i], offsets[i + 1]):
+        if columns[k] != i:
+            acc = acc + wp.sqrt(wp.ddot(values[k], values[k]))
+    return acc
+
+
+@wp.kernel
+def _invert_l1_diagonal3(offsets: wp.array(dtype=wp.int32), columns: wp.array(dtype=wp.int32), values: wp.array(dtype=wp.mat33d),
+                         diag_index: wp.array(dtype=wp.int32), dinv: wp.array(dtype=wp.mat33d)):
+    i = wp.tid()
+    s = _offdiagonal_row_norm(offsets, columns, values, i)
+    dinv[i] = wp.inverse(values[diag_index[i]] + s * wp.identity(3, dtype=wp.float64))
+
+
+@wp.kernel
+def _invert_l1_diagonal12(offsets: wp.array(dtype=wp.int32), columns: wp.array(dtype=wp.int32), values: wp.array(dtype=mat12d),
+                          diag_index: wp.array(dtype=wp.int32), dinv: wp.array(dtype=mat12d)):
+    i = wp.tid()
+    s = _offdiagonal_row_norm(offsets, columns, values, i)
+    D = values[diag_index[i]]
+    for k in range(12):
+        D[k, k] = D[k, k] + s
+    dinv[i] = inverse_spd12(D)
+
+
+def block_inverse_diagonal(A, diag_index: wp.array, dinv: wp.array, l1: bool = False) -> None:
+    """dinv[i] = inverse of the diagonal block of row i of the BSR matrix A.
+
+    l1: invert D_i + sum_{j != i} |A_ij| I instead (l1-Jacobi, Baker et al. 2011). That diagonal
+    dominates A (D_l1 - A is positive semi-definite), so the eigenvalues of D_l1^-1 A lie in
+    (0, 1]: a Jacobi sweep never overshoots. A time stepper needs that (see smoothers.py).
+    """
+    if l1:
+        kernel = _invert_l1_diagonal3 if A.block_shape == (3, 3) else _invert_l1_diagonal12
+        wp.launch(kernel, dim=A.nrow, inputs=[A.offsets, A.columns, A.values, diag_index], outputs=[dinv], device=A.device)
+        return
     kernel = _invert_diagonal3 if A.block_shape == (3, 3) else _invert_diagonal12
     wp.launch(kernel, dim=A.nrow, inputs=[A.values, diag_index], outputs=[dinv], device=A.device)
 

@@ -78,7 +78,7 @@ class PCGSolver:
             raise SolverError(f"pcg maxiter is {maxiter}; it must be >= 1")
         self.maxiter, self.tol = maxiter, tol
         self.capturable = tol is None
-        self._jacobi = JacobiSmoother(model.node_count, model.device, model.diag_index)
+        self._jacobi = JacobiSmoother(model.node_count, model.device, model.diag_index, l1=False)  # plain block-diagonal preconditioner
         n = model.node_count
         dinv = self._jacobi.dinv
 
@@ -111,16 +111,16 @@ class PCGSolver:
 
 
 class JacobiSolver:
-    """`sweeps` damped block-Jacobi sweeps: the smoother alone, without the coarse levels."""
+    """`sweeps` l1 block-Jacobi sweeps: the smoother alone, without the coarse levels."""
 
     name = "jacobi"
     capturable = True
 
-    def __init__(self, model, sweeps: int = 20, omega: float = 0.67):
+    def __init__(self, model, sweeps: int = 20):
         if sweeps < 1:
             raise SolverError(f"jacobi sweeps is {sweeps}; it must be >= 1")
         self.sweeps = sweeps
-        self._smoother = JacobiSmoother(model.node_count, model.device, model.diag_index, omega)
+        self._smoother = JacobiSmoother(model.node_count, model.device, model.diag_index)  # l1: stable in time
 
     def prepare(self, A) -> None:
         self._smoother.prepare(A)

@@ -37,13 +37,13 @@ COARSE_SOLVERS = ("cg", "cholesky")
 class MultigridOptions:
     """How one V-cycle is run.
 
-    smoother: fine-level smoother, "jacobi", "gauss_seidel" or "chebyshev".
+    smoother: fine-level smoother, "jacobi" (l1-Jacobi), "damped_jacobi", "gauss_seidel" or "chebyshev".
     pre_sweeps, post_sweeps: fine-level sweeps before restriction / after prolongation.
     coarse_sweeps: block-Jacobi sweeps (pre and post) on intermediate coarse levels.
     coarse_solver: "cg" (fixed iteration count, device) or "cholesky" (dense, host).
     coarse_iterations: CG iterations on the coarsest level.
     cycles: V-cycles per linear solve.
-    omega: damping of the Jacobi sweeps.
+    omega: damping of "damped_jacobi" sweeps.
     """
 
     smoother: str = "jacobi"
@@ -65,10 +65,13 @@ class MultigridOptions:
             raise SolverError(f"coarse_solver is {self.coarse_solver!r}; allowed: {', '.join(COARSE_SOLVERS)}")
 
 
-#: The paper's setting (sec. 4.1): 3 fine Jacobi/GS sweeps, 20 CG iterations on the coarse level.
+#: The paper's setting (sec. 4.1): 3 fine Jacobi sweeps (l1-Jacobi, see smoothers.py), 20 CG
+#: iterations on the coarse level.
 PAPER = MultigridOptions(smoother="jacobi", pre_sweeps=3, post_sweeps=0, coarse_solver="cg", coarse_iterations=20)
-#: A standard symmetric V-cycle: pre- and post-smoothing on every level.
-VCYCLE = MultigridOptions(smoother="gauss_seidel", pre_sweeps=1, post_sweeps=1, coarse_solver="cg", coarse_iterations=20)
+#: A standard symmetric V-cycle: pre- and post-smoothing on every level. l1-Jacobi rather than
+#: Gauss-Seidel: with one Newton iteration per step, a tool bouncing off the tissue at 1 m/s made
+#: the Gauss-Seidel cycle blow up (tests/test_contact.py), the l1-Jacobi one does not.
+VCYCLE = MultigridOptions(smoother="jacobi", pre_sweeps=2, post_sweeps=2, coarse_solver="cg", coarse_iterations=20)
 PRESETS = {"paper": PAPER, "vcycle": VCYCLE}
 
 
@@ -237,7 +240,7 @@ class _CoarseLevel:
         self.b = wp.zeros(n, dtype=vec12d, device=device)
         self.x = wp.zeros(n, dtype=vec12d, device=device)
         self.r = wp.zeros(n, dtype=vec12d, device=device)
-        self.smoother = JacobiSmoother(n, device, self.diag_index, omega=0.67, block=(vec12d, mat12d))
+        self.smoother = JacobiSmoother(n, device, self.diag_index, omega=1.0, block=(vec12d, mat12d), l1=True)
 
 
 class GalerkinMultigrid:
@@ -337,7 +340,7 @@ class GalerkinMultigrid:
 
     def _solve_coarsest(self, lvl):
         if self.options.coarse_solver == "cg":
-            # Preconditioned by the 12x12 diagonal blocks (the paper's plain CG, block-scaled).
+            # Preconditioned by the (l1) 12x12 diagonal blocks: the paper's plain CG, block-scaled.
             self._cg.solve(lvl.A, lvl.smoother.dinv, lvl.b, lvl.x)
             return
         dense = _bsr_to_dense(lvl.A)

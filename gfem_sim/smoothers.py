@@ -2,11 +2,21 @@
 
 All three work on block rows (3x3 per node) and run entirely on the device, so a V-cycle can be
 captured in a CUDA graph:
-- `JacobiSmoother`: damped block Jacobi, x += omega D^-1 (b - A x).
+- `JacobiSmoother`: l1 block Jacobi, x += D_l1^-1 (b - A x) with D_l1 = D + sum_j |A_ij| I (or
+  classic damped Jacobi with omega, `l1=False`).
 - `GaussSeidelSmoother`: symmetric multicolour block Gauss-Seidel (a forward sweep over the
   colours, then a backward one), colours from Warp's graph colouring of the mesh edges.
 - `ChebyshevSmoother`: Chebyshev-accelerated block Jacobi on [lmax/ratio, lmax] of D^-1 A, lmax
   from a few warm-started power iterations each time the matrix changes (Adams et al. 2003).
+
+Why l1-Jacobi by default. A step that solves A dv = b only approximately, dv = B b, stays stable
+only if B never overshoots: for a stiff mode (dt^2 K >> M) with theta the eigenvalue of B A, the
+backward-Euler step's amplification is |mu|^2 = 1 - theta for theta <= 1, and |mu| > 1 once
+theta > 4/3. Three sweeps of Jacobi with omega = 0.67 give theta = 1 - (1 - omega lam)^3 = 1.53
+for lam(D^-1 A) = 2.7 (a typical tet mesh): the paper's cycle with one V-cycle per step then blows
+up from any rough initial velocity (measured on the hanging sphere and the block). l1-Jacobi has
+lam(D_l1^-1 A) in (0, 1], so theta in (0, 1] for any number of sweeps; symmetric Gauss-Seidel and
+the Galerkin coarse correction are non-overshooting too.
 """
 
 from __future__ import annotations
@@ -24,18 +34,19 @@ __all__ = ["SMOOTHERS", "ChebyshevSmoother", "GaussSeidelSmoother", "JacobiSmoot
 class JacobiSmoother:
     name = "jacobi"
 
-    def __init__(self, n: int, device, diag_index: wp.array, omega: float = 0.67, block=(wp.vec3d, wp.mat33d)):
+    def __init__(self, n: int, device, diag_index: wp.array, omega: float = 1.0, block=(wp.vec3d, wp.mat33d), l1: bool = True):
         if not 0.0 < omega <= 1.0:
             raise SolverError(f"smoother omega is {omega}; it must be in (0, 1]")
         vec, mat = block
         self.omega = omega
+        self.l1 = l1
         self.diag_index = diag_index
         self.dinv = wp.zeros(n, dtype=mat, device=device)
         """Inverse diagonal blocks, shape (n,)."""
         self._tmp = wp.zeros(n, dtype=vec, device=device)
 
     def prepare(self, A) -> None:
-        linalg.block_inverse_diagonal(A, self.diag_index, self.dinv)
+        linalg.block_inverse_diagonal(A, self.diag_index, self.dinv, l1=self.l1)
 
     def smooth(self, A, b, x, sweeps: int) -> None:
         src, dst = x, self._tmp
@@ -213,13 +224,16 @@ def _scale_scalar(factor: wp.float64, value: wp.array(dtype=wp.float64)):
     value[0] = factor * value[0]
 
 
-SMOOTHERS = ("jacobi", "gauss_seidel", "chebyshev")
+SMOOTHERS = ("jacobi", "damped_jacobi", "gauss_seidel", "chebyshev")
 
 
 def make_smoother(name: str, model, omega: float = 0.67):
+    """`jacobi` is l1-Jacobi (omega ignored: 1); `damped_jacobi` the classic one with omega."""
     n, device = model.node_count, model.device
     if name == "jacobi":
-        return JacobiSmoother(n, device, model.diag_index, omega)
+        return JacobiSmoother(n, device, model.diag_index, 1.0, l1=True)
+    if name == "damped_jacobi":
+        return JacobiSmoother(n, device, model.diag_index, omega, l1=False)
     if name == "gauss_seidel":
         return GaussSeidelSmoother(model.mesh, device, model.diag_index)
     if name == "chebyshev":

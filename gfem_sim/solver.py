@@ -82,6 +82,7 @@ class SolverImplicit:
         self.x_lin = wp.zeros(n, dtype=wp.vec3d, device=device)
         self.v_k = wp.zeros(n, dtype=wp.vec3d, device=device)
         self.w = wp.zeros(n, dtype=wp.vec3d, device=device)
+        self.x_end = wp.zeros(n, dtype=wp.vec3d, device=device)
         self._no_blocks = wp.zeros(0, dtype=wp.mat33d, device=device)
         self._damage = wp.zeros(model.edge_count, dtype=wp.int32, device=device)  # until a step sets it
         self.fracture = model.fracture
@@ -124,7 +125,7 @@ class SolverImplicit:
                 assembly.linearization_point,
                 dim=n,
                 inputs=[state_in.positions, self.v_k, dt, mat.rayleigh_beta, int(it == 0)],
-                outputs=[self.x_lin, self.w],
+                outputs=[self.x_lin, self.w, self.x_end],
                 device=device,
             )
             self._newton_direction(
@@ -161,7 +162,8 @@ class SolverImplicit:
                 self.linear.prepare(self.A)
                 self.linear.solve(self.A, self.b, self.dv)
 
-    def _assemble(self, x_lin, w, hessian_scale, mass_scale, control, v_t, force_scale, inertia_scale):
+    def _assemble(self, x_lin, w, hessian_scale, mass_scale, control, v_t, force_scale, inertia_scale, x_contact=None):
+        """A and b at the linearisation point x_lin (contact at x_contact, default x_lin)."""
         model = self.model
         n, device = model.node_count, model.device
         self.A.values.zero_()
@@ -169,7 +171,8 @@ class SolverImplicit:
         self.kw.zero_()
         self.energy.zero_()
         wp.launch(assembly.add_mass, dim=n, inputs=[model.mass, model.diag_index, mass_scale], outputs=[self.A.values], device=device)
-        self._evaluate(x_lin, w, hessian_scale, self.A.values, control=control)
+        self._evaluate(x_lin, w, hessian_scale, self.A.values)
+        self._contact(x_lin if x_contact is None else x_contact, hessian_scale, self.A.values, control)
         wp.launch(
             assembly.build_rhs,
             dim=n,
@@ -177,6 +180,21 @@ class SolverImplicit:
                     v_t, self.v_k, force_scale, inertia_scale, mass_scale],
             outputs=[self.b],
             device=device,
+        )
+
+    def _contact(self, x, hessian_scale, blocks, control) -> None:
+        """Contact energy, force and stiffness of `control`'s tools at x (linearised there, so
+        its K w term vanishes: w = 0)."""
+        model = self.model
+        if control is None or control.tool_count == 0:
+            return
+        wp.launch(
+            accumulate_contact,
+            dim=model.node_count,
+            inputs=[x, self._zeros, model.contact_area, model.fixed, model.diag_index, control.tool_data, control.tool_count,
+                    int(self._project), hessian_scale],
+            outputs=[self.energy, self.f_int, self.kw, blocks],
+            device=model.device,
         )
 
     def _evaluate(self, x, w, hessian_scale, blocks, damage=None, control=None):
@@ -193,15 +211,7 @@ class SolverImplicit:
             outputs=[self.energy, self.f_int, self.kw, blocks],
             device=model.device,
         )
-        if control is not None and control.tool_count > 0:
-            wp.launch(
-                accumulate_contact,
-                dim=model.node_count,
-                inputs=[x, w, model.contact_area, model.fixed, model.diag_index, control.tool_data, control.tool_count,
-                        int(self._project), hessian_scale],
-                outputs=[self.energy, self.f_int, self.kw, blocks],
-                device=model.device,
-            )
+        self._contact(x, hessian_scale, blocks, control)
 
     def contact_wrench(self, state: State, control: Control):
         """Wrench on each tool at `state` [N], [N m]: (force (k, 3), torque (k, 3)) in the world
@@ -227,8 +237,9 @@ class SolverImplicit:
         Returns a LocalContactModel: the wrench on the tool and its derivative with respect to the
         tool's translation, including the tissue's response over one step: moving the tool by dp
         pushes the contact nodes by K_c dp, the tissue answers with dx = dt^2 A^-1 K_c dp (A the
-        step's system matrix, solved with this solver's own linear solver, as the next step will),
-        and the force changes by -sum K_c (dp - dx). Three linear solves.
+        step's system matrix), and the force changes by -sum K_c (dp - dx). Three linear solves,
+        by block-Jacobi PCG to 1e-8: the haptic loop should render the tissue's actual stiffness,
+        not one approximate cycle's.
         """
         from .contact import contact_node_stiffness
         from .haptics import LocalContactModel
@@ -252,14 +263,15 @@ class SolverImplicit:
             self._damage = state.damage
             self._assemble(state.positions, self._zeros, dt * dt + dt * mat.rayleigh_beta, 1.0 + dt * mat.rayleigh_alpha,
                            control, state.velocities, force_scale=dt, inertia_scale=1.0)
-            self.linear.prepare(self.A)
+            pcg = PCGSolver(model, maxiter=5000, tol=1e-8)
+            pcg.prepare(self.A)
             free = (~model.constrained).astype(np.float64)
             lever = points.numpy()[active] - p
             for a in range(3):
                 push = Kc_np[:, :, a] * free  # force on each node per unit tool motion along a
                 self.b.assign(push)
                 self.dv.zero_()
-                self.linear.solve(self.A, self.b, self.dv)
+                pcg.solve(self.A, self.b, self.dv)
                 relative = np.eye(3)[a] - dt * dt * self.dv.numpy()[active]  # dp - dx per node
                 node_df = np.einsum("nij,nj->ni", Kc_np[active], relative)
                 K[:, a] = -node_df.sum(axis=0)
@@ -307,10 +319,11 @@ class SolverImplicit:
         dv = self.dv.numpy()
         phi0 = self._incremental_potential(state_in, control, dt, v)
         step = 1.0
-        for _ in range(30):
-            if self._incremental_potential(state_in, control, dt, v + step * dv) <= phi0 + 1e-12 * abs(phi0):
-                break
-            step *= 0.5
+        if not _below_rounding(self.b.numpy(), dv, phi0):
+            for _ in range(30):
+                if self._incremental_potential(state_in, control, dt, v + step * dv) <= phi0 + 1e-12 * abs(phi0):
+                    break
+                step *= 0.5
         self.dv.assign(step * dv)
         self.v_k.assign(v + step * dv)
 
@@ -358,8 +371,8 @@ class SolverImplicit:
                     return {"iterations": it - 1, "residual": float(residual), "converged": True}
                 x0 = state.positions.numpy()
                 step = 1.0
-                if self.line_search:
-                    pi0 = potential(x0)
+                pi0 = potential(x0) if self.line_search else 0.0
+                if self.line_search and not _below_rounding(self.b.numpy(), dx, pi0):
                     for _ in range(30):
                         if potential(x0 + step * dx) <= pi0 + 1e-14 * abs(pi0):
                             break
@@ -368,6 +381,13 @@ class SolverImplicit:
         finally:
             self.project_hessian = saved_mode
         return {"iterations": it, "residual": float(residual), "converged": False}
+
+
+def _below_rounding(b: np.ndarray, dx: np.ndarray, potential: float) -> bool:
+    """Whether the Newton step's predicted energy decrease (b . dx / 2, b = -gradient) is too small
+    to be measured against the potential in float64: then a line search only sees rounding noise
+    and would refuse a good step, so the full Newton step is taken."""
+    return abs(float(np.sum(b * dx))) < 1e-11 * max(abs(potential), 1e-300)
 
 
 def _body_size(model) -> float:

@@ -21,7 +21,7 @@ def _system(model, dt=0.01, seed=0):
     state.velocities.assign(0.1 * rng.standard_normal((model.node_count, 3)))
     n = model.node_count
     wp.launch(assembly.begin_step, dim=n, inputs=[state.velocities, model.fixed, control.fixed_velocity], outputs=[solver.v_k], device=model.device)
-    wp.launch(assembly.linearization_point, dim=n, inputs=[state.positions, solver.v_k, dt, 0.0, 1], outputs=[solver.x_lin, solver.w], device=model.device)
+    wp.launch(assembly.linearization_point, dim=n, inputs=[state.positions, solver.v_k, dt, 0.0, 1], outputs=[solver.x_lin, solver.w, solver.x_end], device=model.device)
     solver._assemble(solver.x_lin, solver.w, dt * dt, 1.0, control, state.velocities, dt, 1.0)
     return solver.A, solver.b
 
@@ -70,13 +70,17 @@ def test_galerkin_operators_equal_dense_triple_products(device, grid):
         assert np.linalg.eigvalsh(ours).min() >= -1e-10 * scale, f"level {k + 2} not PSD"
 
 
+# Measured factors: l1-Jacobi 0.92, damped Jacobi 0.81, Gauss-Seidel 0.80, Chebyshev 0.70,
+# the paper's cycle (l1-Jacobi, no post-smoothing) 0.94. l1-Jacobi smooths less than damped
+# Jacobi but never overshoots, which keeps one-cycle time steps stable (smoothers.py).
 CASES = [
-    ("20/all", MultigridOptions(smoother="jacobi", pre_sweeps=3, post_sweeps=3, coarse_solver="cholesky"), 0.85),
+    ("20/all", MultigridOptions(smoother="jacobi", pre_sweeps=3, post_sweeps=3, coarse_solver="cholesky"), 0.95),
+    ("20/all", MultigridOptions(smoother="damped_jacobi", pre_sweeps=3, post_sweeps=3, coarse_solver="cholesky"), 0.85),
     ("20/all", MultigridOptions(smoother="gauss_seidel", pre_sweeps=1, post_sweeps=1, coarse_solver="cholesky"), 0.85),
     ("20/all", MultigridOptions(smoother="chebyshev", pre_sweeps=3, post_sweeps=3, coarse_solver="cholesky"), 0.8),
     ("20/100/all", MultigridOptions(smoother="gauss_seidel", pre_sweeps=1, post_sweeps=1, coarse_solver="cg", coarse_iterations=60), 0.85),
     # The paper's cycle: 3 Jacobi sweeps, no post-smoothing, 20 CG iterations on 50 handles.
-    ("50/all", MultigridOptions(smoother="jacobi", pre_sweeps=3, post_sweeps=0, coarse_solver="cg", coarse_iterations=20), 0.9),
+    ("50/all", MultigridOptions(smoother="jacobi", pre_sweeps=3, post_sweeps=0, coarse_solver="cg", coarse_iterations=20), 0.96),
 ]
 
 
@@ -88,7 +92,7 @@ def test_iterated_cycles_converge_to_the_direct_solution(sphere_model, grid, opt
     mg.prepare(A)
     x = wp.zeros(sphere_model.node_count, dtype=wp.vec3d, device=sphere_model.device)
     errors = []
-    for _ in range(200):
+    for _ in range(400):
         mg.solve(A, b, x)
         errors.append(np.linalg.norm(x.numpy().ravel() - x_ref) / np.linalg.norm(x_ref))
         if errors[-1] < 1e-7:

@@ -1,11 +1,11 @@
-# A 10 cm x 10 cm x 5 cm block of soft tissue resting on a rigid table (bottom face fixed), its
+# A 10 cm cube of soft tissue resting on a rigid table (bottom face fixed), its
 # top face at z = 0: the indentation scene (a tool pressed into the top face).
 name: block
 description: Soft-tissue block on a rigid table, top face at z = 0 (indentation scene).
 mesh:  # cells shrink towards the top centre, where tools press (16x smaller than at the sides)
   type: box
-  size: [0.1, 0.1, 0.05]
-  origin: [-0.05, -0.05, -0.05]
+  size: [0.1, 0.1, 0.1]
+  origin: [-0.05, -0.05, -0.1]
   grading: {focus: [0.0, 0.0, 0.0], ratio: 16.0}
 material: {model: neohookean, youngs_modulus: 1.0e4, poisson_ratio: 0.45, density: 1000.0}
 fixed:

@@ -23,7 +23,7 @@ probes:
          b: {box: {min: [0.0015, -0.006, -0.0051], max: [0.0035, 0.006, -0.0049]}}, axis: x}
 gravity: [0.0, 0.0, -9.81]
 dt: 1.0e-4
-steps: 300
+steps: 230  # the bar splits at about step 220; later the freed halves whip about on their clamps
 solver: {name: multigrid, grid: 50/all, preset: vcycle, cycles: 4, newton_iterations: 2}
 resolution: 5k
 metrics: [pieces]

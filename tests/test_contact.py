@@ -1,0 +1,215 @@
+"""Tool contact in the implicit step, the wrench, and the 1 kHz local contact model."""
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from gfem_sim import Control, SolverDirect, SolverGalerkinMG, State, build_model, mesh
+from gfem_sim.cli import hertz_force, indentation_tool
+from gfem_sim.contact import Tool
+from gfem_sim.haptics import HapticModel, LocalContactModel
+from gfem_sim.scene import load_scene
+
+
+def _quarter_block(device, tets):
+    """The block scene's quarter x, y >= 0 with symmetry planes (held in their normal component
+    only), graded towards the corner where the tool presses: the same problem as the whole
+    block at four times the resolution for the cost."""
+    block = load_scene("block")
+    cells = mesh.cells_for_tet_count(tets, aspect=(0.05, 0.05, 0.1))
+    axes = [mesh.graded_axis(0.0, 0.05, cells[0], 0.0, 16.0), mesh.graded_axis(0.0, 0.05, cells[1], 0.0, 16.0),
+            mesh.graded_axis(-0.1, 0.0, cells[2], 0.0, 16.0)]
+    m = mesh.tensor_box(*axes)
+    X = m.vertices
+    held = np.zeros((m.node_count, 3), bool)
+    held[X[:, 2] < -0.1 + 1e-9] = True
+    held[X[:, 0] < 1e-12, 0] = True
+    held[X[:, 1] < 1e-12, 1] = True
+    return block, build_model(m, block.material, held, (0.0, 0.0, 0.0), device=device)
+
+
+def _indent(block, model, depths, radius=0.01):
+    X, e = model.mesh.vertices, model.mesh.edges
+    mid = 0.5 * (X[e[:, 0]] + X[e[:, 1]])
+    h = float(np.median(np.linalg.norm(X[e[:, 1]] - X[e[:, 0]], axis=1)[np.linalg.norm(mid, axis=1) < 2 * radius]))
+    solver, state, control = SolverDirect(model), State(model), Control(model)
+    ratios = []
+    for d in depths:  # increasing depths, each solve starting from the last
+        control.set_tools([Tool("sphere", radius, 0.0, 100 * block.material.youngs_modulus / h, smoothing=0.05 * h,
+                                position=np.array([0.0, 0.0, radius - d]))])
+        assert solver.solve_static(state, control, tol=1e-9)["converged"]
+        force = 4.0 * solver.contact_wrench(state, control)[0][0][2]  # four quarters
+        ratios.append(force / hertz_force(block, radius, d))
+    return np.array(ratios)
+
+
+def test_hertz_indentation_within_15_percent_and_better_when_refined(device):
+    """Sphere R = 1 cm into the block (nu = 0.45) at 0.4 to 1 mm: a/R = 0.2 to 0.32 and contact
+    radius under 4 % of the block's depth, where Hertz's half-space solution holds. Measured:
+    F / F_Hertz = 1.12, 1.08, 1.09, 1.09 at the test resolution (26k tets on the quarter, about
+    100k on the whole block) against 1.14 to 1.18 at 10k; the excess is mostly volumetric locking
+    of linear tets at nu = 0.45 (1.03 to 1.10 with nu = 0.3)."""
+    depths = [0.0004, 0.0006, 0.0008, 0.001]
+    fine = _indent(*_quarter_block(device, 25_000), depths)
+    coarse = _indent(*_quarter_block(device, 8_000), depths)
+    assert np.all(np.abs(fine - 1.0) < 0.15), fine
+    assert np.mean(np.abs(fine - 1.0)) < np.mean(np.abs(coarse - 1.0)), (fine, coarse)
+
+
+def test_cli_reports_force_and_hertz_force():
+    out = subprocess.run([sys.executable, "-m", "gfem_sim.cli", "run", "block", "--tool", "sphere", "--tool-radius", "0.01",
+                          "--indent", "0.0008", "--static", "--json", "--device", "cpu"], capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr
+    r = json.loads(out.stdout)
+    assert r["static_converged"] and r["hertz_force_n"] == pytest.approx(hertz_force(load_scene("block"), 0.01, 0.0008))
+    assert 0.7 < r["force_n"] / r["hertz_force_n"] < 1.6  # 5k tets: coarse, but the right magnitude
+
+
+@pytest.fixture(scope="module")
+def block(device):
+    scene = load_scene("block")
+    return scene, scene.build_model(device)
+
+
+def test_wrench_is_minus_the_contact_forces_on_the_tissue(block):
+    """Newton's third law, checked against the elastic forces: at equilibrium the tissue's
+    internal forces balance what the tool pushes on its free nodes."""
+    scene, model = block
+    solver, state, control = SolverDirect(model), State(model), Control(model)
+    tool = indentation_tool(scene, "sphere", 0.01, 0.001)
+    tool = replace(tool, position=tool.position + np.array([0.004, -0.003, 0.0]))  # off centre: a torque too
+    control.set_tools([tool])
+    assert solver.solve_static(state, control, tol=1e-10)["converged"]
+    force, torque, node_force = solver.contact_wrench(state, control)
+    solver.elastic_energy(state.positions)
+    elastic = solver.f_int.numpy()
+    free = ~model.fixed_mask
+    assert np.allclose(force[0], -node_force.sum(axis=0), rtol=1e-12)
+    assert np.allclose(force[0], -elastic[free].sum(axis=0), rtol=1e-6, atol=1e-9 * np.abs(force).max())
+    lever = state.positions.numpy() - tool.position
+    assert np.allclose(torque[0], -np.cross(lever, node_force).sum(axis=0), atol=1e-3 * np.abs(force).max() * 0.01)
+
+
+def test_a_fast_tool_in_and_out_is_stable(block):
+    """A 5 mm sphere driven 8 mm into the block at 1 m/s and pulled out, at 200 Hz: no NaN, the
+    force stays below 3x the static force at the same depth (impact pressure rho c v over the
+    contact patch is of the order of the static load here: c = sqrt(E/rho) ~ 3 m/s), and the
+    tissue returns to rest."""
+    scene, model = block
+    solver = SolverGalerkinMG(model, grid="50/all")
+    dt, v, depth = 0.005, 1.0, 0.008
+    tool = indentation_tool(scene, "sphere", 0.005, 0.0)
+    a, b, control = State(model), State(model), Control(model)
+    path = list(np.arange(1, int(depth / (v * dt)) + 1) * v * dt)
+    path = path + path[::-1][1:] + [0.0]
+    forces = []
+    for d in path + [0.0] * 400:
+        control.set_tools([replace(tool, position=tool.position - np.array([0.0, 0.0, d]))])
+        solver.step(a, b, control, dt)
+        a, b = b, a
+        forces.append(np.linalg.norm(solver.contact_wrench(a, control)[0][0]))
+    x = a.positions.numpy()
+    assert np.all(np.isfinite(x)) and np.all(np.isfinite(forces))
+    static = SolverDirect(model)
+    s, c = State(model), Control(model)
+    c.set_tools([replace(tool, position=tool.position - np.array([0.0, 0.0, depth]))])
+    static.solve_static(s, c)
+    f_static = np.linalg.norm(static.contact_wrench(s, c)[0][0])
+    assert max(forces) < 3.0 * f_static, (max(forces), f_static)
+    assert np.abs(x - model.mesh.vertices).max() < 0.02 * depth
+
+
+def test_local_model_predicts_the_next_step(block):
+    """After a step with the tool pressed in, f0 + K dp predicts the force of a full step taken
+    with the tool moved by dp (0.1 mm, into the tissue, sideways, out) to within 10 % of
+    ||K|| |dp|; the contact penalty alone (tissue frozen) would be several times too stiff.
+    (Steps here solve exactly, so the comparison measures the local model, not a cycle's error.)"""
+    scene, model = block
+    solver = SolverDirect(model)  # Newton to convergence: the steps are the exact backward-Euler steps
+    dt = 0.005
+    tool = indentation_tool(scene, "sphere", 0.01, 0.0015)
+    a, b, control = State(model), State(model), Control(model)
+    control.set_tools([tool])
+    for _ in range(60):  # settle
+        solver.step(a, b, control, dt)
+        a, b = b, a
+    local = solver.contact_stiffness(a, control, dt)
+    for dp in (np.array([0.0, 0.0, -1e-4]), np.array([1e-4, 0.0, 0.0]), np.array([0.0, 0.0, 1e-4])):
+        moved = Control(model)
+        moved.set_tools([replace(tool, position=tool.position + dp)])
+        solver.step(a, b, moved, dt)
+        full = solver.contact_wrench(b, moved)[0][0]
+        predicted = local.force + local.stiffness @ dp
+        # Error of the rendered force within 10 % of the model's largest response ||K|| |dp|
+        # (sideways moves change the force little: a relative test on them would measure noise).
+        assert np.linalg.norm(predicted - full) < 0.1 * np.linalg.norm(local.stiffness, 2) * np.linalg.norm(dp), (dp, predicted, full, local.force)
+    assert np.allclose(local.stiffness, local.stiffness.T, rtol=0.05, atol=0.02 * np.abs(local.stiffness).max())
+
+
+def _contact_model(x0, K=-100.0):
+    """A wall at z = 0: force 100 N/m times the depth below it."""
+    depth = max(-x0[2], 0.0)
+    return LocalContactModel(position=np.array(x0, float), force=np.array([0.0, 0.0, -K * depth]), torque=np.zeros(3),
+                             stiffness=(K if depth > 0 else 0.0) * np.eye(3), torque_stiffness=np.zeros((3, 3)))
+
+
+def _drive(h, path, update_every=5):
+    """Move the tool along `path`, refreshing the model every few ticks (like a 200 Hz sim under a
+    1 kHz device); returns the forces and the energy delivered to the hand (zero-order hold)."""
+    forces, delivered, prev = [], 0.0, None
+    for k, x in enumerate(path):
+        if k % update_every == 0:
+            h.update(_contact_model(x))
+        f, _ = h.force(x)
+        if prev is not None:
+            delivered += prev[0] @ (x - prev[1])
+        prev = (f, x)
+        forces.append(f)
+    return np.array(forces), delivered
+
+
+def test_haptic_model_is_a_passive_clamped_spring():
+    h = HapticModel(max_force=0.5, max_extrapolation=0.005)
+    h.update(_contact_model(np.array([0.0, 0.0, -0.001])))
+    assert np.allclose(h.force([0.0, 0.0, -0.002])[0], [0.0, 0.0, 0.2])  # f0 + K dx: deeper, harder
+    assert np.linalg.norm(h.force([0.0, 0.0, -0.1])[0]) <= 0.5 + 1e-12  # capped, extrapolation limited
+    # In, out, and around: the hand never gets back more energy than it put in, and the force
+    # never pulls towards the wall.
+    t = np.linspace(0.0, 1.0, 2000)
+    path = np.stack([0.002 * np.sin(6 * t), 0.002 * np.cos(5 * t), -0.003 * np.sin(np.pi * t) + 0.0005], axis=1)
+    h = HapticModel()
+    forces, delivered = _drive(h, path)
+    assert np.all(forces[:, 2] >= -1e-12)  # the model updates keep up here: the controller never acts
+    assert delivered <= 1e-12, delivered
+    assert np.allclose(forces[-1], 0.0)  # out of contact at the end
+
+
+def test_passivity_controller_removes_energy_created_by_model_updates():
+    """Model updates that lag the motion (the sim sees the tool late) pump energy into the hand on
+    fast in-out strokes; the observer/controller damps it, with a bounded damper (no spikes) and
+    one tick of delay: measured 98 % of the pumped energy removed (2.2e-3 J -> 4e-5 J)."""
+    t = np.linspace(0.0, 1.0, 400)
+    path = np.stack([np.zeros_like(t), np.zeros_like(t), -0.004 * np.abs(np.sin(8 * np.pi * t))], axis=1)
+    free_running = HapticModel(max_force=100.0)
+    free_running._energy = np.inf  # observer disabled: what the model alone would do
+    _, pumped = _drive(free_running, path, update_every=20)
+    h = HapticModel(max_force=100.0)
+    forces, delivered = _drive(h, path, update_every=20)
+    assert pumped > 0.0  # the lagging model alone creates energy here
+    assert delivered <= 0.05 * pumped and h.dissipated > 0.0
+    assert np.abs(forces).max() < 2.0 * 0.4  # the damping never spikes (model peak: 0.4 N)
+
+
+def test_non_finite_model_fades_out():
+    h = HapticModel(fade_time=0.01)
+    h.update(_contact_model(np.array([0.0, 0.0, -0.001])))
+    f0, _ = h.force([0.0, 0.0, -0.001])
+    bad = _contact_model(np.array([0.0, 0.0, -0.001]))
+    bad.force = np.array([np.nan, 0.0, 0.0])
+    h.update(bad)
+    forces = [np.linalg.norm(h.force([0.0, 0.0, -0.001], dt=0.001)[0]) for _ in range(15)]
+    assert np.all(np.isfinite(forces)) and forces[0] <= np.linalg.norm(f0) + 1e-12 and forces[-1] == 0.0
