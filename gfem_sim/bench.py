@@ -29,6 +29,16 @@ PAPER_TABLE_1 = {  # RTX 2060, paper Table 1 (frames per second)
 def add_parser(sub) -> None:
     p = sub.add_parser("bench", help="benchmarks (JSON / markdown)")
     bsub = p.add_subparsers(dest="bench", required=True)
+    w = bsub.add_parser("wrench", help="pose-in to wrench-out latency and rate of the haptic path")
+    w.add_argument("--resolution", default="35k")
+    w.add_argument("--grid", default="50/all")
+    w.add_argument("--preset", default="paper")
+    w.add_argument("--device", default=None)
+    w.add_argument("--steps", type=int, default=50)
+    w.add_argument("--warmup", type=int, default=5)
+    w.add_argument("--json", action="store_true")
+    w.add_argument("--out")
+    w.add_argument("--markdown")
     f = bsub.add_parser("fracture", help="step time with fracture off / on with 0, 10, 1000 damaged edges")
     f.add_argument("--cases", default="charpy@28k:50/all,steak@186k:50/1000/all",
                    help="scene@resolution:grid, comma separated")
@@ -200,6 +210,66 @@ def bench_fracture(cases, preset="paper", device=None, steps=50, warmup=5, log=p
     return rows
 
 
+def bench_wrench(resolution="35k", grid="50/all", preset="paper", device=None, steps=50, warmup=5, log=print):
+    """The haptic path on the block scene: a sphere tool palpating the top face. Per step:
+    latency from setting the new tool pose to the wrench being on the host (step + wrench
+    readback), and the local model's cost (contact stiffness: three PCG solves), separately;
+    plus the 1 kHz model's evaluation time (host, numpy)."""
+    from dataclasses import replace
+
+    import warp as wp
+
+    from .cli import indentation_tool
+    from .device import init, prepare_kernels
+    from .haptics import HapticModel
+    from .scene import load_scene
+    from .state import Control, State
+
+    dev = init(device)
+    prepare_kernels(dev)
+    scene = load_scene("block", resolution=resolution)
+    model = scene.build_model(dev)
+    solver = scene.make_solver(model, name="multigrid", grid=grid, preset=preset)
+    tool = indentation_tool(scene, "sphere", 0.01, 0.0)
+    a, b, control = State(model), State(model), Control(model)
+    latency, local_ms, rows = [], [], []
+    haptic = HapticModel()
+    for k in range(warmup + steps):
+        depth = 0.002 * (0.5 - 0.5 * np.cos(2 * np.pi * k / 50.0))  # palpation, 0 to 2 mm
+        t0 = time.perf_counter()
+        control.set_tools([replace(tool, position=tool.position - np.array([0.0, 0.0, depth]))])
+        solver.step(a, b, control, scene.dt)
+        force, torque, _ = solver.contact_wrench(b, control)  # device -> host: waits for the step
+        t1 = time.perf_counter()
+        local = solver.contact_stiffness(b, control, scene.dt)
+        t2 = time.perf_counter()
+        haptic.update(local)
+        a, b = b, a
+        if k >= warmup:
+            latency.append(t1 - t0)
+            local_ms.append(t2 - t1)
+    t = time.perf_counter()
+    for i in range(1000):
+        haptic.force(local.position + np.array([0.0, 0.0, -1e-6 * i]))
+    tick = (time.perf_counter() - t) / 1000
+    row = {"scene": "block", "tet_count": model.tet_count, "grid": grid, "preset": preset, "device": _device_name(dev),
+           "pose_to_wrench_ms_median": 1e3 * float(np.median(latency)), "pose_to_wrench_ms_p90": 1e3 * float(np.percentile(latency, 90)),
+           "wrench_rate_hz": 1.0 / float(np.median(latency)), "local_model_ms_median": 1e3 * float(np.median(local_ms)),
+           "haptic_tick_us": 1e6 * tick, "cuda_graph": bool(solver.use_cuda_graph)}
+    log(f"[gfem] block {model.tet_count} tets {grid}: pose->wrench {row['pose_to_wrench_ms_median']:.2f} ms "
+        f"({row['wrench_rate_hz']:.0f} Hz), local model {row['local_model_ms_median']:.1f} ms, 1 kHz tick {row['haptic_tick_us']:.1f} us")
+    return [row]
+
+
+def wrench_markdown(rows) -> str:
+    lines = ["| scene | tets | grid | device | pose->wrench ms (median / p90) | wrench rate Hz | local model ms | 1 kHz tick us |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['scene']} | {r['tet_count']} | {r['grid']} | {r['device']} | {r['pose_to_wrench_ms_median']:.2f} / "
+                     f"{r['pose_to_wrench_ms_p90']:.2f} | {r['wrench_rate_hz']:.0f} | {r['local_model_ms_median']:.1f} | {r['haptic_tick_us']:.1f} |")
+    return "\n".join(lines)
+
+
 def fracture_markdown(rows) -> str:
     paper = {"charpy": "152.5 fps (graph-based FEM alone: 4.7)", "steak": "24.7 fps"}
     lines = ["| scene | tets | grid | case | device | ms/step | steps/s | handle rebuild ms | paper (RTX 2060) |",
@@ -227,7 +297,10 @@ def main(args) -> int:
     import contextlib
 
     with contextlib.redirect_stdout(sys.stderr):
-        if args.bench == "fracture":
+        if args.bench == "wrench":
+            rows = bench_wrench(args.resolution, args.grid, args.preset, args.device, args.steps, args.warmup, log)
+            table = wrench_markdown(rows)
+        elif args.bench == "fracture":
             rows = bench_fracture(args.cases.split(","), args.preset, args.device, args.steps, args.warmup, log)
             table = fracture_markdown(rows)
         else:

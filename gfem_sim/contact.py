@@ -98,6 +98,12 @@ class Tool:
     def rotation(self) -> np.ndarray:
         return quaternion_to_matrix(self.orientation)
 
+    def to_tool_frame(self, force, torque):
+        """A wrench [N], [N m] given in the world frame (torque about the tool origin) expressed in
+        the tool's own frame: R^T f, R^T t."""
+        R = self.rotation
+        return R.T @ np.asarray(force, float), R.T @ np.asarray(torque, float)
+
     def data(self) -> ToolData:
         d = ToolData()
         d.shape = TOOL_SHAPES[self.shape]

@@ -20,6 +20,7 @@ from .contact import accumulate_contact, contact_wrench
 from .elasticity import evaluate_elements
 from .errors import SolverError
 from .hierarchy import build_hierarchy, rebuild_for_damage
+from . import linalg
 from .linalg import count_nonzero
 from .linear_solvers import DirectSolver, JacobiSolver, PCGSolver
 from .multigrid import PRESETS, GalerkinMultigrid, MultigridOptions
@@ -231,15 +232,18 @@ class SolverImplicit:
         n = control.tool_count
         return force.numpy()[:n], torque.numpy()[:n], node_force.numpy()
 
-    def contact_stiffness(self, state: State, control: Control, dt: float, tool: int = 0):
+    def contact_stiffness(self, state: State, control: Control, dt: float, tool: int = 0, method: str = "direct", refinements: int = 32):
         """The local contact model of `tool` at `state` for the haptic loop (haptics.py).
 
         Returns a LocalContactModel: the wrench on the tool and its derivative with respect to the
         tool's translation, including the tissue's response over one step: moving the tool by dp
         pushes the contact nodes by K_c dp, the tissue answers with dx = dt^2 A^-1 K_c dp (A the
-        step's system matrix), and the force changes by -sum K_c (dp - dx). Three linear solves,
-        by block-Jacobi PCG to 1e-8: the haptic loop should render the tissue's actual stiffness,
-        not one approximate cycle's.
+        step's system matrix), and the force changes by -sum K_c (dp - dx). Three linear solves:
+        method "direct" factorises A once on the host (sparse LU; accurate, and the haptic loop
+        should render the tissue's actual stiffness, not one approximate cycle's), "refine" runs
+        `refinements` rounds of iterative refinement with this solver's own linear solver on the
+        device (x += B (b - A x); the multigrid converges slowly on the stiff contact rows: 32
+        rounds leave about 20 % error, see tests/test_contact.py).
         """
         from .contact import contact_node_stiffness
         from .haptics import LocalContactModel
@@ -261,22 +265,42 @@ class SolverImplicit:
         if active.size:
             mat = model.material
             self._damage = state.damage
+            self._project = True  # the PSD tangent: the same for every solver, and a restoring spring
             self._assemble(state.positions, self._zeros, dt * dt + dt * mat.rayleigh_beta, 1.0 + dt * mat.rayleigh_alpha,
                            control, state.velocities, force_scale=dt, inertia_scale=1.0)
-            pcg = PCGSolver(model, maxiter=5000, tol=1e-8)
-            pcg.prepare(self.A)
+            if method == "direct":
+                linear = DirectSolver()
+                linear.prepare(self.A)
+            elif method == "refine":
+                self.linear.prepare(self.A)
+            else:
+                raise SolverError(f"contact_stiffness method is {method!r}; allowed: direct, refine")
             free = (~model.constrained).astype(np.float64)
             lever = points.numpy()[active] - p
             for a in range(3):
                 push = Kc_np[:, :, a] * free  # force on each node per unit tool motion along a
                 self.b.assign(push)
-                self.dv.zero_()
-                pcg.solve(self.A, self.b, self.dv)
+                if method == "direct":
+                    linear.solve(self.A, self.b, self.dv)
+                else:
+                    self._refined_solve(refinements)
                 relative = np.eye(3)[a] - dt * dt * self.dv.numpy()[active]  # dp - dx per node
                 node_df = np.einsum("nij,nj->ni", Kc_np[active], relative)
                 K[:, a] = -node_df.sum(axis=0)
                 Kt[:, a] = -np.cross(lever, node_df).sum(axis=0)
         return LocalContactModel(position=np.array(p, float), force=force[tool], torque=torque[tool], stiffness=K, torque_stiffness=Kt)
+
+    def _refined_solve(self, rounds: int) -> None:
+        """self.dv = A^-1 self.b by `rounds` of iterative refinement with the linear solver."""
+        if not hasattr(self, "_r"):
+            self._r = wp.zeros_like(self.b)
+            self._ddv = wp.zeros_like(self.b)
+        self.dv.zero_()
+        for _ in range(rounds):
+            linalg.residual(self.A, self.b, self.dv, self._r)
+            self._ddv.zero_()
+            self.linear.solve(self.A, self._r, self._ddv)
+            wp.launch(assembly.update_velocity, dim=self.model.node_count, inputs=[self._ddv], outputs=[self.dv], device=self.model.device)
 
     def reaction_forces(self, state: State) -> np.ndarray:
         """Force the Dirichlet constraints exert on each node [N], (node_count, 3), quasi-statically:

@@ -94,6 +94,13 @@ def test_wrench_is_minus_the_contact_forces_on_the_tissue(block):
     assert np.allclose(torque[0], -np.cross(lever, node_force).sum(axis=0), atol=1e-3 * np.abs(force).max() * 0.01)
 
 
+def test_wrench_in_the_tool_frame():
+    q = np.array([0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)])  # 90 degrees about z
+    tool = Tool("capsule", 0.002, 0.01, 1e9, position=np.zeros(3), orientation=q)
+    f, t = tool.to_tool_frame([1.0, 0.0, 0.0], [0.0, 0.0, 2.0])
+    assert np.allclose(f, [0.0, -1.0, 0.0]) and np.allclose(t, [0.0, 0.0, 2.0])
+
+
 def test_a_fast_tool_in_and_out_is_stable(block):
     """A 5 mm sphere driven 8 mm into the block at 1 m/s and pulled out, at 200 Hz: no NaN, the
     force stays below 3x the static force at the same depth (impact pressure rho c v over the
@@ -138,6 +145,12 @@ def test_local_model_predicts_the_next_step(block):
         solver.step(a, b, control, dt)
         a, b = b, a
     local = solver.contact_stiffness(a, control, dt)
+    # The multigrid solver (the node's) gets the same stiffness (its default method factorises A);
+    # refining with its own cycle converges slowly on the stiff contact rows (measured 20 % after 32).
+    mg = SolverGalerkinMG(model, grid="50/all")
+    assert np.allclose(mg.contact_stiffness(a, control, dt).stiffness, local.stiffness, rtol=1e-6, atol=1e-9)
+    refined = mg.contact_stiffness(a, control, dt, method="refine", refinements=32).stiffness
+    assert np.linalg.norm(refined - local.stiffness, 2) < 0.3 * np.linalg.norm(local.stiffness, 2)
     for dp in (np.array([0.0, 0.0, -1e-4]), np.array([1e-4, 0.0, 0.0]), np.array([0.0, 0.0, 1e-4])):
         moved = Control(model)
         moved.set_tools([replace(tool, position=tool.position + dp)])
