@@ -58,6 +58,7 @@ def add_parser(sub) -> None:
     s.add_argument("--steps", type=int, default=100)
     s.add_argument("--warmup", type=int, default=5)
     s.add_argument("--direct-max-dof", type=int, default=30_000)
+    s.add_argument("--max-reference-dof", type=int, default=10**9, help="skip the converged reference above this size")
     s.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
     s.add_argument("--out", help="write JSON here")
     s.add_argument("--markdown", help="write a markdown table here")
@@ -91,7 +92,7 @@ def _one_step_error(scene, model, solver, state, dt, direct_max_dof):
 
 
 def bench_step(scene_name="hanging_sphere", resolutions=("35k", "160k"), grids=("50/all", "50/1000/all"), preset="paper",
-               device=None, steps=100, warmup=5, direct_max_dof=30_000, log=print):
+               device=None, steps=100, warmup=5, direct_max_dof=30_000, log=print, max_reference_dof=10**9):
     import warp as wp
 
     from .device import init, prepare_kernels
@@ -120,7 +121,10 @@ def bench_step(scene_name="hanging_sphere", resolutions=("35k", "160k"), grids=(
                     times.append(time.perf_counter() - t)
                 s0, s1 = s1, s0
             positions = s0.positions.numpy()
-            err, ref_name = _one_step_error(scene, model, solver, s0, scene.dt, direct_max_dof)
+            if 3 * model.node_count <= max_reference_dof:
+                err, ref_name = _one_step_error(scene, model, solver, s0, scene.dt, direct_max_dof)
+            else:
+                err, ref_name = float("nan"), "not run"
             median_ms = 1e3 * float(np.median(times))
             row = {
                 "scene": scene.name,
@@ -182,7 +186,7 @@ def bench_fracture(cases, preset="paper", device=None, steps=50, warmup=5, log=p
     for case in cases:
         name, rest = case.split("@")
         res, grid = rest.split(":")
-        scene = load_scene(name, resolution=res)
+        scene = load_scene(name, resolution=int(res) if res.isdigit() else res)
         rng = np.random.default_rng(0)
         for label, damaged in (("fracture off", None), ("0 damaged", 0), ("10 damaged", 10), ("1000 damaged", 1000)):
             material = scene.material if damaged is not None else replace(scene.material, tensile_strength=None)
@@ -305,7 +309,7 @@ def main(args) -> int:
             table = fracture_markdown(rows)
         else:
             rows = bench_step(args.scene, args.resolutions.split(","), args.grids.split(","), args.preset, args.device,
-                              args.steps, args.warmup, args.direct_max_dof, log)
+                              args.steps, args.warmup, args.direct_max_dof, log, args.max_reference_dof)
             table = markdown_table(rows)
     if args.out:
         Path(args.out).write_text(json.dumps(rows, indent=2))

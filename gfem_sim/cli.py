@@ -54,13 +54,15 @@ def hertz_force(scene, radius: float, depth: float) -> float:
 
 def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, preset=None,
               resolution=None, static=False, dt=None, progress=True, csv_path=None,
-              tool=None, tool_radius=0.005, indent=None) -> dict:
+              tool=None, tool_radius=0.005, indent=None, export_surface=None, export_tets=None) -> dict:
     """Simulate a scene headless and return the summary `gfem run --json` prints.
 
     csv_path: also write one row per step (time, damaged edges, probes, tool forces) there.
     tool, tool_radius, indent: press a tool ("sphere", "capsule", "blade") of that radius [m]
     `indent` [m] into the middle of the top face: at once with --static (reports force_n and,
     for a sphere, hertz_force_n), or descending steadily to that depth over the steps.
+    export_surface, export_tets: write the final watertight visual surface (.obj/.ply/.stl, via
+    trimesh) and the deformed tet mesh with its damage (.vtu/.msh/..., via meshio).
     """
     import warp as wp
 
@@ -138,6 +140,17 @@ def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, pr
     result["step_ms_median"] = float(np.median(step_ms)) if step_ms else None
     result["steps_per_s"] = 1e3 / result["step_ms_median"] if step_ms else None
     result.update(scene_metrics(scene, positions, state_0.damage.numpy()))
+    if export_surface or export_tets:
+        from .visual import build_visual_surface, export_surface as write_surface, export_tet_mesh
+
+        damage = state_0.damage.numpy()
+        if export_surface:
+            surface = build_visual_surface(scene.mesh, damage, state_0.cut_parameter.numpy())
+            write_surface(export_surface, surface, positions)
+            result["surface"] = str(export_surface)
+        if export_tets:
+            export_tet_mesh(export_tets, scene.mesh, positions, damage)
+            result["tet_mesh"] = str(export_tets)
     if scene.tools or indenter is not None:
         force, torque, _ = sim.contact_wrench(state_0, control)
         result["tool_force_n"] = force.tolist()
@@ -211,6 +224,8 @@ def _add_run(sub):
     p.add_argument("--tool", choices=["sphere", "capsule", "blade"], help="press a tool into the top face (with --indent)")
     p.add_argument("--tool-radius", type=float, default=0.005, help="tool radius [m] (default 0.005)")
     p.add_argument("--indent", type=float, help="indentation depth [m] of --tool")
+    p.add_argument("--export-surface", help="write the final visual surface (.obj, .ply, .stl)")
+    p.add_argument("--export-tets", help="write the final tet mesh with damage (.vtu, .msh, ...)")
 
 
 def _cmd_run(args) -> int:
@@ -221,7 +236,8 @@ def _cmd_run(args) -> int:
     with contextlib.redirect_stdout(sink):  # Warp's compile messages must not mix with the JSON
         result = run_scene(args.scene, steps=args.steps, device=args.device, solver=args.solver, grid=args.grid,
                            preset=args.preset, resolution=resolution, static=args.static, dt=args.dt, csv_path=args.csv,
-                           tool=args.tool, tool_radius=args.tool_radius, indent=args.indent)
+                           tool=args.tool, tool_radius=args.tool_radius, indent=args.indent,
+                           export_surface=args.export_surface, export_tets=args.export_tets)
     if args.json:
         print(json.dumps(_jsonable(result)))
     else:

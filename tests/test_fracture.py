@@ -213,6 +213,21 @@ def test_charpy_splits_into_two_pieces_with_a_load_cmod_curve(tmp_path):
     assert cmod[-1] > 10 * cmod[peak // 2]  # the crack mouth opens
 
 
+def test_export_of_the_cracked_surface_and_tet_mesh(tmp_path):
+    import meshio
+    import trimesh
+
+    out = _gfem("run", "steak", "--steps", "120", "--json", "--device", "cpu",
+                "--export-surface", str(tmp_path / "steak.obj"), "--export-tets", str(tmp_path / "steak.vtu"))
+    assert out.returncode == 0, out.stderr
+    r = json.loads(out.stdout)
+    surface = trimesh.load(tmp_path / "steak.obj", process=False)
+    parts = surface.split(only_watertight=False)
+    assert surface.is_watertight and len(parts) >= r["pieces"] == 2
+    tets = meshio.read(tmp_path / "steak.vtu")
+    assert tets.points.shape[0] == load_scene("steak").mesh.node_count and "damaged_edges" in tets.cell_data
+
+
 def test_steak_tears_in_two(device):
     scene = load_scene("steak")
     model = scene.build_model(device)
