@@ -9,7 +9,7 @@ import time
 
 import warp as wp
 
-import gfem_sim  # noqa: F401  (configures the kernel cache)
+import gfem_sim  # noqa: F401  -- configures the kernel cache before the modules below
 from gfem_sim import assembly, contact, elasticity, fracture, linalg, linear_solvers, multigrid, smoothers
 
 for module in (elasticity, assembly, linalg, smoothers, multigrid, linear_solvers, contact, fracture):

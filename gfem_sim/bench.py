@@ -93,8 +93,6 @@ def _one_step_error(scene, model, solver, state, dt, direct_max_dof):
 
 def bench_step(scene_name="hanging_sphere", resolutions=("35k", "160k"), grids=("50/all", "50/1000/all"), preset="paper",
                device=None, steps=100, warmup=5, direct_max_dof=30_000, log=print, max_reference_dof=10**9):
-    import warp as wp
-
     from .device import init, prepare_kernels
     from .metrics import volume_change
     from .scene import load_scene
@@ -110,22 +108,13 @@ def bench_step(scene_name="hanging_sphere", resolutions=("35k", "160k"), grids=(
             t0 = time.perf_counter()
             solver = scene.make_solver(model, name="multigrid", grid=grid, preset=preset)
             setup_s = time.perf_counter() - t0
-            s0, s1, control = State(model), State(model), Control(model)
-            times = []
-            for k in range(warmup + steps):
-                wp.synchronize_device(dev)
-                t = time.perf_counter()
-                solver.step(s0, s1, control, scene.dt)
-                wp.synchronize_device(dev)
-                if k >= warmup:
-                    times.append(time.perf_counter() - t)
-                s0, s1 = s1, s0
+            times, s0 = _time_steps(solver, scene, model, State(model), Control(model), steps, warmup, dev)
             positions = s0.positions.numpy()
             if 3 * model.node_count <= max_reference_dof:
                 err, ref_name = _one_step_error(scene, model, solver, s0, scene.dt, direct_max_dof)
             else:
                 err, ref_name = float("nan"), "not run"
-            median_ms = 1e3 * float(np.median(times))
+            median_ms = float(np.median(times))
             row = {
                 "scene": scene.name,
                 "resolution": res,
@@ -136,7 +125,7 @@ def bench_step(scene_name="hanging_sphere", resolutions=("35k", "160k"), grids=(
                 "device": _device_name(dev),
                 "steps": steps,
                 "step_ms_median": median_ms,
-                "step_ms_p90": 1e3 * float(np.percentile(times, 90)),
+                "step_ms_p90": float(np.percentile(times, 90)),
                 "steps_per_s": 1e3 / median_ms,
                 "cuda_graph": bool(solver.use_cuda_graph),
                 "hierarchy_setup_s": setup_s,
@@ -153,6 +142,7 @@ def bench_step(scene_name="hanging_sphere", resolutions=("35k", "160k"), grids=(
 
 
 def _time_steps(solver, scene, model, state, control, steps, warmup, dev):
+    """Step times [ms] after `warmup` untimed steps, and the final state (a copy of `state` moved)."""
     import warp as wp
 
     from .state import State
@@ -166,9 +156,9 @@ def _time_steps(solver, scene, model, state, control, steps, warmup, dev):
         solver.step(a, b, control, scene.dt)
         wp.synchronize_device(dev)
         if k >= warmup:
-            times.append(time.perf_counter() - t)
+            times.append(1e3 * (time.perf_counter() - t))
         a, b = b, a
-    return 1e3 * float(np.median(times)), a
+    return times, a
 
 
 def bench_fracture(cases, preset="paper", device=None, steps=50, warmup=5, log=print):
@@ -203,7 +193,8 @@ def bench_fracture(cases, preset="paper", device=None, steps=50, warmup=5, log=p
                 t = time.perf_counter()
                 solver._follow_damage(state)  # what a step pays when new edges broke
                 rebuild_ms = 1e3 * (time.perf_counter() - t)
-            ms, final = _time_steps(solver, scene, model, state, control, steps, warmup, dev)
+            times, final = _time_steps(solver, scene, model, state, control, steps, warmup, dev)
+            ms = float(np.median(times))
             row = {"handle_rebuild_ms": rebuild_ms, "scene": scene.name, "tet_count": model.tet_count, "grid": grid, "preset": preset, "case": label,
                    "device": _device_name(dev), "step_ms_median": ms, "steps_per_s": 1e3 / ms,
                    "damaged_edges_end": int(np.count_nonzero(final.damage.numpy())),
@@ -217,11 +208,9 @@ def bench_fracture(cases, preset="paper", device=None, steps=50, warmup=5, log=p
 def bench_wrench(resolution="35k", grid="50/all", preset="paper", device=None, steps=50, warmup=5, log=print):
     """The haptic path on the block scene: a sphere tool palpating the top face. Per step:
     latency from setting the new tool pose to the wrench being on the host (step + wrench
-    readback), and the local model's cost (contact stiffness: three PCG solves), separately;
-    plus the 1 kHz model's evaluation time (host, numpy)."""
+    readback), and the local model's cost (contact stiffness with its default method),
+    separately; plus the 1 kHz model's evaluation time (host, numpy)."""
     from dataclasses import replace
-
-    import warp as wp
 
     from .cli import indentation_tool
     from .device import init, prepare_kernels
@@ -236,7 +225,7 @@ def bench_wrench(resolution="35k", grid="50/all", preset="paper", device=None, s
     solver = scene.make_solver(model, name="multigrid", grid=grid, preset=preset)
     tool = indentation_tool(scene, "sphere", 0.01, 0.0)
     a, b, control = State(model), State(model), Control(model)
-    latency, local_ms, rows = [], [], []
+    latency, local_ms = [], []
     haptic = HapticModel()
     for k in range(warmup + steps):
         depth = 0.002 * (0.5 - 0.5 * np.cos(2 * np.pi * k / 50.0))  # palpation, 0 to 2 mm

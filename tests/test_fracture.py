@@ -11,7 +11,6 @@ import pytest
 from gfem_sim import Control, Material, SolverDirect, SolverGalerkinMG, State, build_model, mesh
 from gfem_sim.fracture import cut_polyline, cut_swept_segment
 from gfem_sim.metrics import pieces
-from gfem_sim.multigrid import MultigridOptions
 from gfem_sim.scene import load_scene
 from gfem_sim.visual import build_visual_surface
 
