@@ -19,7 +19,7 @@ export PYTHONUNBUFFERED := 1
 .PHONY: demo test venv bench clean
 
 demo: $(STAMP)
-	$(BIN)/gfem run hanging_sphere
+	$(BIN)/gfem demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
@@ -29,7 +29,7 @@ bench: $(STAMP)
 
 venv: $(STAMP)
 
-$(STAMP): requirements.txt constraints.txt setup.py
+$(STAMP): requirements.txt constraints.txt setup.py setup.cfg
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -r requirements.txt -c constraints.txt

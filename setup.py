@@ -27,6 +27,7 @@ setup(
         "console_scripts": [
             "gfem = gfem_sim.cli:main",
             "gfem_node = gfem_ros.node:main",
+            "gfem_teleop = gfem_ros.teleop:main",
         ],
     },
 )

@@ -1,82 +1,343 @@
-"""gfem_node: steps a gfem_sim scene at a fixed rate and reports on /diagnostics.
+"""gfem_node: a teleop tool's pose and cut lines in; contact wrench and deforming surface out.
 
-A thin node (parameters, a timer, one publisher); the physics stays in gfem_sim. The teleop
-input, wrench and mesh topics arrive with the node issue.
+A thin node: parameters, topics, threads. The physics is `gfem_sim.simulation.Simulation`.
 
-    gfem_node --ros-args -p scene:=hanging_sphere -p rate_hz:=100.0
+    gfem_node --ros-args --params-file config/gfem.yaml -p device:=cuda
+    ros2 run gfem gfem_node                       (after a colcon build)
+
+Three threads, data flowing one way through two locks:
+  * ROS I/O: a SingleThreadedExecutor (subscriptions, the reset service, parameter changes,
+    /diagnostics). The latest pose wins: it overwrites the previous one, nothing queues.
+  * simulation: steps at `rate_hz` against the monotonic clock, then hands the new local contact
+    model to the haptic loop and publishes the surface (mesh on topology change, points at
+    `mesh_publish_hz`, marker at `marker_hz`).
+  * haptic: at `haptic_rate_hz` renders the force at the latest pose from the local contact model
+    (gfem_sim.haptics: clamped, passive) and publishes it in the tool frame, stamped with the
+    stamp of the pose it answers, so any subscriber can read the pose-to-wrench latency.
+Deadline misses of both loops are counted and reported on /diagnostics, never hidden.
 """
 
 from __future__ import annotations
 
+import sys
+import threading
 import time
+from collections import deque
 
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
+from geometry_msgs.msg import PolygonStamped, PoseStamped, WrenchStamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import PointCloud2
+from shape_msgs.msg import Mesh
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import Marker
 
 import gfem_sim
+import msg_adapters as adapt
+from gfem_sim.contact import quaternion_to_matrix
+from gfem_sim.errors import GfemError
+from gfem_sim.haptics import HapticModel
+from gfem_sim.simulation import Simulation, device_tool
+
+from . import parameters
+from .rate import FixedRate
+
+# The device may publish best-effort or reliable: a best-effort reader accepts both; depth 1
+# because only the latest pose matters.
+POSE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
+# Late joiners (RViz, a recorder) get the current topology at once.
+MESH_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class GfemNode(Node):
-    def __init__(self):
-        super().__init__("gfem")
-        self.declare_parameter("scene", "hanging_sphere", ParameterDescriptor(description="built-in scene or YAML path"))
-        self.declare_parameter("device", "cpu", ParameterDescriptor(description="cpu, cuda or cuda:N"))
-        self.declare_parameter("resolution", "5k", ParameterDescriptor(description="5k, 35k, 160k or a tet count"))
-        self.declare_parameter(
-            "rate_hz", 100.0,
-            ParameterDescriptor(description="simulation rate", floating_point_range=[FloatingPointRange(from_value=1.0, to_value=2000.0)]),
+    def __init__(self, name: str = "gfem", **kwargs):
+        super().__init__(name, **kwargs)
+        for spec in parameters.SPECS:
+            self.declare_parameter(spec.name, spec.default, parameters.descriptor(spec))
+        p = {spec.name: self.get_parameter(spec.name).value for spec in parameters.SPECS}
+        for name_, value in p.items():
+            reason = parameters.check(name_, value)
+            if reason:
+                raise GfemError(f"parameter {reason}")
+        self.params = p
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        device = gfem_sim.init(p["device"])
+        resolution = int(p["resolution"]) if str(p["resolution"]).isdigit() else str(p["resolution"])
+        scene = gfem_sim.load_scene(p["scene"], resolution=resolution)
+        self.sim = Simulation(
+            scene, device, tool=device_tool(scene, p["tool_shape"], p["tool_radius"], p["contact_smoothing"]),
+            solver_overrides={"grid": p["grid"] or None, "newton_iterations": p["newton_iterations"]},
+            cut_direction=p["cut_direction"], cut_depth=p["cut_depth"], stiffness_every=p["stiffness_every"],
+            dt=1.0 / p["rate_hz"],  # real time: each step advances the wall time it is given
         )
-        scene_name = self.get_parameter("scene").value
-        resolution = self.get_parameter("resolution").value
-        resolution = int(resolution) if str(resolution).isdigit() else resolution
-        device = gfem_sim.init(self.get_parameter("device").value)
-        self.scene = gfem_sim.load_scene(scene_name, resolution=resolution)
-        self.model = self.scene.build_model(device)
-        self.solver = self.scene.make_solver(self.model)
-        self.state, self.next_state = gfem_sim.State(self.model), gfem_sim.State(self.model)
-        self.control = gfem_sim.Control(self.model)
-        self.rate_hz = float(self.get_parameter("rate_hz").value)
-        self.step_times = []
-        self.steps = 0
-        self.diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.timer = self.create_timer(1.0 / self.rate_hz, self.on_step)
-        self.create_timer(1.0, self.on_diagnostics)
-        self.get_logger().info(f"scene {self.scene.name}: {self.model.tet_count} tets on {device}, {self.rate_hz} Hz")
+        gfem_sim.device.prepare_kernels(device)
+        self.haptic = HapticModel(max_force=p["max_force"])
+        self._haptic_lock = threading.Lock()
+        self._pose_lock = threading.Lock()
+        self._pose = None  # (position, quaternion, stamp msg, arrival monotonic, sequence) in scene units
+        self._pose_seq = 0
+        self._reset_request = None  # threading.Event the sim thread sets when done
+        self._stop = threading.Event()
+        self._threads = []
+        self.stats = {
+            "poses_received": 0, "poses_rejected": 0, "cuts_received": 0, "cuts_rejected": 0, "cut_edges": 0,
+            "wrenches_published": 0, "meshes_published": 0, "points_published": 0, "markers_published": 0,
+            "non_finite_steps": 0, "resets": 0,
+        }
+        self._step_ms = deque(maxlen=1000)
+        self._local_ms = deque(maxlen=1000)
+        self._latency_ms = deque(maxlen=5000)
+        self._last_report = None
+        self._sim_rate = FixedRate(p["rate_hz"])
+        self._haptic_rate = FixedRate(p["haptic_rate_hz"])
+        self._started = time.monotonic()
 
-    def on_step(self):
-        t = time.perf_counter()
-        self.solver.step(self.state, self.next_state, self.control, 1.0 / self.rate_hz)
-        self.state, self.next_state = self.next_state, self.state
-        self.step_times.append(time.perf_counter() - t)
-        self.steps += 1
+        self.create_subscription(PoseStamped, "tool/measured_cp", self._on_pose, POSE_QOS)
+        self.create_subscription(PolygonStamped, "cut_line", self._on_cut_line, 10)
+        self.wrench_pub = self.create_publisher(WrenchStamped, "tool/contact_wrench", 10)
+        self.mesh_pub = self.create_publisher(Mesh, "surface_mesh", MESH_QOS)
+        self.points_pub = self.create_publisher(PointCloud2, "surface_points", 2)
+        self.marker_pub = self.create_publisher(Marker, "surface_marker", 2)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_timer(1.0, self._publish_diagnostics)
+        m = self.sim.model
+        self.get_logger().info(
+            f"scene {scene.name}: {m.tet_count} tets, {m.node_count} nodes on {device}; "
+            f"{p['rate_hz']:g} Hz simulation (dt {self.sim.dt:g} s), {p['haptic_rate_hz']:g} Hz wrench"
+        )
 
-    def on_diagnostics(self):
-        times = np.array(self.step_times[-1000:]) if self.step_times else np.zeros(1)
-        status = DiagnosticStatus(name="gfem: simulation", hardware_id=str(self.model.device), message="running")
-        deadline = 1.0 / self.rate_hz
-        status.level = DiagnosticStatus.OK if np.median(times) < deadline else DiagnosticStatus.WARN
-        status.values = [
-            KeyValue(key="steps", value=str(self.steps)),
-            KeyValue(key="step_ms_median", value=f"{1e3 * np.median(times):.3f}"),
-            KeyValue(key="deadline_misses", value=str(int(np.sum(times > deadline)))),
-        ]
+    # -- life cycle ------------------------------------------------------------------------------
+    def start(self) -> None:
+        """Start the simulation and haptic threads (the executor is the caller's)."""
+        self._publish_mesh()
+        for target, name in ((self._simulation_loop, "gfem-simulation"), (self._haptic_loop, "gfem-haptic")):
+            t = threading.Thread(target=target, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def stop(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=10.0)
+        self._threads = []
+
+    def destroy_node(self):
+        self.stop()
+        return super().destroy_node()
+
+    # -- inputs (executor thread) ----------------------------------------------------------------
+    def _on_pose(self, msg: PoseStamped) -> None:
+        arrival = time.monotonic()
+        position, quaternion, _, _ = adapt.pose_from_msg(msg)
+        ok, reason = adapt.pose_is_valid(position, quaternion, tol=1e-2)
+        if not ok:
+            self._reject("poses_rejected", f"tool pose rejected: {reason}")
+            return
+        position = self.params["pose_scale"] * position + np.asarray(self.params["pose_offset"], float)
+        quaternion = quaternion / np.linalg.norm(quaternion)
+        self.sim.set_tool_pose(position, quaternion)
+        with self._pose_lock:
+            self._pose_seq += 1
+            self._pose = (position, quaternion, msg.header.stamp, arrival, self._pose_seq)
+        self.stats["poses_received"] += 1
+
+    def _on_cut_line(self, msg: PolygonStamped) -> None:
+        polyline, frame = adapt.polyline_from_msg(msg)
+        if frame and frame != self.params["world_frame"]:
+            self._reject("cuts_rejected", f"cut_line rejected: frame_id {frame!r} is not {self.params['world_frame']!r}")
+            return
+        try:
+            self.sim.cut(polyline, self.params["cut_direction"], self.params["cut_depth"])
+        except GfemError as e:
+            self._reject("cuts_rejected", f"cut_line rejected: {e}")
+            return
+        self.stats["cuts_received"] += 1
+
+    def _reject(self, counter: str, message: str) -> None:
+        self.stats[counter] += 1
+        # One log line per second at most (a glitching device can send a thousand a second);
+        # the counters on /diagnostics count every one.
+        self.get_logger().warning(message, throttle_duration_sec=1.0)
+
+    def _on_reset(self, request, response):
+        done = threading.Event()
+        self._reset_request = done
+        response.success = done.wait(timeout=30.0)
+        response.message = "reset to the rest state" if response.success else "reset timed out (simulation thread busy)"
+        return response
+
+    def _on_set_parameters(self, changes):
+        for change in changes:
+            reason = parameters.check(change.name, change.value)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+        for change in changes:
+            self.params[change.name] = change.value
+            if change.name == "rate_hz":
+                self._sim_rate.set_rate(change.value)
+                self.sim.dt = 1.0 / change.value
+            elif change.name == "haptic_rate_hz":
+                self._haptic_rate.set_rate(change.value)
+            elif change.name == "max_force":
+                with self._haptic_lock:
+                    self.haptic.max_force = float(change.value)
+        return SetParametersResult(successful=True)
+
+    # -- simulation thread -----------------------------------------------------------------------
+    def _simulation_loop(self) -> None:
+        self._until_shutdown(self._simulate)
+
+    def _until_shutdown(self, loop) -> None:
+        # On SIGINT/SIGTERM rclpy shuts the context down before destroy_node stops this thread:
+        # a publish may then fail, which ends the loop quietly instead of with a traceback.
+        try:
+            loop()
+        except Exception:
+            if self._stop.is_set() or not self.context.ok():
+                return
+            raise
+
+    def _simulate(self) -> None:
+        next_points = next_marker = time.monotonic()
+        while self._sim_rate.wait(self._stop):
+            if self._reset_request is not None:
+                self._do_reset()
+            report = self.sim.step()
+            with self._haptic_lock:
+                self.haptic.update(self.sim.local_model)
+            self._step_ms.append(report.step_ms)
+            self._local_ms.append(report.local_model_ms)
+            self._last_report = report
+            self.stats["cut_edges"] += report.cut_edges
+            self.stats["non_finite_steps"] += int(not report.finite)
+            if report.topology_changed:
+                self._publish_mesh()
+            now = time.monotonic()
+            points_hz, marker_hz = self.params["mesh_publish_hz"], self.params["marker_hz"]
+            if points_hz > 0 and now >= next_points:
+                vertices, _ = self.sim.surface()
+                self.points_pub.publish(adapt.pointcloud2_cdr(vertices, self._stamp(), self.params["world_frame"]))
+                self.stats["points_published"] += 1
+                next_points = max(next_points + 1.0 / points_hz, now)
+            if marker_hz > 0 and now >= next_marker:
+                vertices, triangles = self.sim.surface()
+                self.marker_pub.publish(adapt.marker_cdr(vertices, triangles, stamp=self._stamp(), frame_id=self.params["world_frame"], ns="gfem"))
+                self.stats["markers_published"] += 1
+                next_marker = max(next_marker + 1.0 / marker_hz, now)
+
+    def _do_reset(self) -> None:
+        done, self._reset_request = self._reset_request, None
+        self.sim.reset()
+        with self._haptic_lock:
+            self.haptic = HapticModel(max_force=self.params["max_force"])
+        self._publish_mesh()
+        self.stats["resets"] += 1
+        done.set()
+
+    def _publish_mesh(self) -> None:
+        vertices, triangles = self.sim.surface()
+        self.mesh_pub.publish(adapt.mesh_cdr(vertices, triangles))
+        self.stats["meshes_published"] += 1
+
+    # -- haptic thread ---------------------------------------------------------------------------
+    def _haptic_loop(self) -> None:
+        self._until_shutdown(self._render)
+
+    def _render(self) -> None:
+        answered = 0
+        while self._haptic_rate.wait(self._stop):
+            with self._pose_lock:
+                pose = self._pose
+            if pose is None:
+                position, quaternion, stamp = self.sim.tool.position, self.sim.tool.orientation, self._stamp()
+            else:
+                position, quaternion, stamp, arrival, seq = pose
+            with self._haptic_lock:
+                force, torque = self.haptic.force(position, dt=self._haptic_rate.period)
+            R = quaternion_to_matrix(quaternion)
+            scale = self.params["force_scale"]
+            msg = adapt.wrench_stamped_msg(scale * (R.T @ force), scale * (R.T @ torque), stamp, self.params["tool_frame"])
+            self.wrench_pub.publish(msg)
+            self.stats["wrenches_published"] += 1
+            if pose is not None and seq != answered:
+                answered = seq
+                self._latency_ms.append(1e3 * (time.monotonic() - arrival))
+
+    # -- diagnostics (executor thread) -----------------------------------------------------------
+    def _stamp(self):
+        return self.get_clock().now().to_msg()
+
+    def diagnostics(self) -> dict:
+        """The numbers /diagnostics reports, as a dict (also used by the demo's summary)."""
+        elapsed = time.monotonic() - self._started
+        step_ms = np.array(self._step_ms) if self._step_ms else np.zeros(1)
+        latency = np.array(self._latency_ms) if self._latency_ms else np.full(1, np.nan)
+        report = self._last_report
+        sim = self.sim
+        d = {
+            "steps": sim.steps,
+            "sim_time_s": sim.time,
+            "real_time_factor": sim.time / elapsed if elapsed > 0 else 0.0,
+            "step_ms_median": float(np.median(step_ms)),
+            "step_ms_p99": float(np.percentile(step_ms, 99)),
+            "local_model_ms_median": float(np.median(self._local_ms)) if self._local_ms else 0.0,
+            "deadline_misses": self._sim_rate.misses,
+            "haptic_ticks": self._haptic_rate.ticks,
+            "haptic_deadline_misses": self._haptic_rate.misses,
+            "haptic_rate_hz": self._haptic_rate.ticks / elapsed if elapsed > 0 else 0.0,
+            "pose_to_wrench_ms_median": float(np.median(latency)),
+            "pose_to_wrench_ms_p99": float(np.percentile(latency, 99)),
+            "residual": report.residual if report else 0.0,
+            "damaged_edges": report.damaged_edges if report else 0,
+            "topology_version": sim.topology_version,
+            "haptic_energy_dissipated_j": self.haptic.dissipated,
+        }
+        d.update(self.stats)
+        return d
+
+    def _publish_diagnostics(self) -> None:
+        d = self.diagnostics()
+        status = DiagnosticStatus(name="gfem: simulation", hardware_id=str(self.sim.model.device))
+        if d["non_finite_steps"]:
+            status.level, status.message = DiagnosticStatus.ERROR, "non-finite contact force (haptic output faded)"
+        elif d["step_ms_median"] > 1e3 / self.params["rate_hz"]:
+            status.level, status.message = DiagnosticStatus.WARN, "steps slower than rate_hz: running slower than real time"
+        else:
+            status.level, status.message = DiagnosticStatus.OK, "running"
+        status.values = [KeyValue(key=k, value=f"{v:.6g}" if isinstance(v, float) else str(v)) for k, v in d.items()]
         msg = DiagnosticArray(status=[status])
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self.diagnostics.publish(msg)
+        msg.header.stamp = self._stamp()
+        self.diag_pub.publish(msg)
+
+
+def prefer_short_gil_slices() -> None:
+    """The haptic thread must run every millisecond while the simulation thread is busy in
+    Python (kernel launches); CPython hands the GIL over only every 5 ms by default."""
+    sys.setswitchinterval(2e-4)
 
 
 def main(args=None):
+    prefer_short_gil_slices()
     rclpy.init(args=args)
     node = None
     try:
         node = GfemNode()
-        rclpy.spin(node)
+        node.start()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except GfemError as e:
+        print(f"gfem_node: {e}", flush=True)
+        raise SystemExit(2)
     finally:
         if node is not None:
             node.destroy_node()

@@ -249,6 +249,17 @@ def _jsonable(d: dict) -> dict:
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
 
 
+def _cmd_demo(args) -> int:
+    from gfem_ros.demo import print_summary, run_demo  # ROS only for this command
+
+    result = run_demo(args.duration, args.motion, args.scene, args.resolution, args.device, args.rate)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print_summary(result)
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="gfem", description="Galerkin multigrid + graph-based FEM soft-tissue simulation")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -256,10 +267,20 @@ def main(argv=None) -> int:
     from . import bench
 
     bench.add_parser(sub)
+    d = sub.add_parser("demo", help="run gfem_node with the scripted teleop device for a few seconds (ROS 2)")
+    d.add_argument("--duration", type=float, default=6.0, help="seconds of scripted motion (default 6)")
+    d.add_argument("--motion", default="palpate", help="hold, palpate, drag, cut or tear (default palpate)")
+    d.add_argument("--scene", default="block")
+    d.add_argument("--resolution", default="2000", help="tets (default 2000: real time on a laptop CPU)")
+    d.add_argument("--device", default="cpu")
+    d.add_argument("--rate", type=float, default=50.0, help="simulation rate [Hz] (default 50)")
+    d.add_argument("--json", action="store_true", help="print the measurements as one JSON object")
     args = parser.parse_args(argv)
     try:
         if args.command == "run":
             return _cmd_run(args)
+        if args.command == "demo":
+            return _cmd_demo(args)
         return bench.main(args)
     except GfemError as exc:
         print(f"gfem: error: {exc}", file=sys.stderr)

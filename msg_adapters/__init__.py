@@ -1,7 +1,46 @@
 """msg_adapters: pure, vectorised conversions between ROS 2 messages and numpy arrays.
 
 No Node and no rclpy.init here: these functions are used by the node, the recorder and the
-tests alike. (The adapters themselves arrive with the node; see the README's roadmap.)
+tests alike. Naming: `*_msg` builds an rclpy message object, `*_cdr` builds its serialized
+CDR bytes directly (for `Publisher.publish(bytes)` and MCAP; see `cdr.py` for why), and
+`*_from_msg` / `*_from_cdr` decode back to numpy. Units are SI: positions [m], force [N],
+torque [N m], stamps [s] (or a builtin_interfaces/Time). Bad input raises `AdapterError`,
+a `ValueError` that names the argument.
 """
 
-__all__: list[str] = []
+from .errors import AdapterError
+from .geometry import (
+    polygon_stamped_msg,
+    polyline_from_msg,
+    pose_from_msg,
+    pose_is_valid,
+    pose_stamped_msg,
+    wrench_from_msg,
+    wrench_stamped_msg,
+)
+from .marker import MarkerTriangles, marker_cdr, marker_msg, marker_triangles_from_cdr, marker_triangles_from_msg
+from .mesh import mesh_cdr, mesh_from_cdr, mesh_from_msg, mesh_msg
+from .pointcloud import pointcloud2_cdr, pointcloud2_msg, pointcloud2_points
+
+__all__ = [
+    "AdapterError",
+    "MarkerTriangles",
+    "marker_cdr",
+    "marker_msg",
+    "marker_triangles_from_cdr",
+    "marker_triangles_from_msg",
+    "mesh_cdr",
+    "mesh_from_cdr",
+    "mesh_from_msg",
+    "mesh_msg",
+    "pointcloud2_cdr",
+    "pointcloud2_msg",
+    "pointcloud2_points",
+    "polygon_stamped_msg",
+    "polyline_from_msg",
+    "pose_from_msg",
+    "pose_is_valid",
+    "pose_stamped_msg",
+    "wrench_from_msg",
+    "wrench_stamped_msg",
+]

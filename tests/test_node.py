@@ -1,44 +1,281 @@
-"""gfem_node over the real middleware (rclpy + Fast DDS from the pinned wheels)."""
+"""gfem_node over the real middleware (rclpy + Fast DDS from the pinned wheels).
 
+In-process: the node and a test device share this process (each on its own executor thread).
+Separate processes: gfem_node and gfem_teleop as a user starts them, the test only listens.
+Rates are asserted with margins for a shared 2-core CI machine (stated at each assertion).
+"""
+
+import json
 import os
 import subprocess
 import sys
+import threading
 import time
 
+import numpy as np
 import pytest
+
+import msg_adapters as adapt
+
+SCENE = ["scene:=block", "resolution:=1000", "rate_hz:=50.0"]
 
 
 @pytest.fixture
 def ros_env(monkeypatch):
-    domain = str(100 + os.getpid() % 100)  # a domain of its own for each test run
-    monkeypatch.setenv("ROS_DOMAIN_ID", domain)
+    # A domain of its own for each test run, localhost only: parallel CI jobs never cross-talk.
+    # Within 1..101: higher ids put Fast DDS's ports into Linux's ephemeral range, where
+    # discovery between processes silently fails (ROS 2 docs, "The ROS_DOMAIN_ID").
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.setenv("AMENT_PREFIX_PATH", sys.prefix)
     return dict(os.environ)
 
 
-def test_node_publishes_diagnostics(ros_env):
+@pytest.fixture
+def ros(ros_env):
     import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
 
-    node_proc = subprocess.Popen(
-        [sys.executable, "-m", "gfem_ros.node", "--ros-args", "-p", "scene:=cantilever", "-p", "rate_hz:=50.0"],
-        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )
     rclpy.init()
+    yield rclpy
+    rclpy.try_shutdown()
+
+
+class Spinner:
+    """Spins nodes on a SingleThreadedExecutor in a background thread."""
+
+    def __init__(self, *nodes):
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.executor = SingleThreadedExecutor()
+        for n in nodes:
+            self.executor.add_node(n)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def shutdown(self):
+        self.executor.shutdown(timeout_sec=2.0)
+
+
+def wait_for(predicate, timeout, what):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+@pytest.fixture
+def gfem(ros):
+    from rclpy.parameter import Parameter
+
+    from gfem_ros.node import GfemNode
+
+    node = GfemNode(parameter_overrides=[Parameter(k, value=(float(v) if k == "rate_hz" else v))
+                                         for k, v in (s.split(":=") for s in SCENE)])
+    node.start()
+    spinner = Spinner(node)
+    yield node
+    spinner.shutdown()
+    node.destroy_node()
+
+
+class Device:
+    """A test device: poses at 1 kHz on its own thread; records what comes back."""
+
+    def __init__(self, ros, depth=0.0, stream=True):
+        from geometry_msgs.msg import PolygonStamped, PoseStamped, WrenchStamped
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import PointCloud2
+        from shape_msgs.msg import Mesh
+
+        from gfem_ros.node import MESH_QOS
+
+        self.node = ros.create_node("test_device")
+        self.pose_pub = self.node.create_publisher(PoseStamped, "tool/measured_cp", QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.cut_pub = self.node.create_publisher(PolygonStamped, "cut_line", 10)
+        self.wrenches, self.meshes, self.points = [], [], []
+        self.node.create_subscription(WrenchStamped, "tool/contact_wrench", lambda m: self.wrenches.append((time.monotonic(), m)), 10)
+        # Raw subscriptions: the test decodes the CDR bytes itself (what a recorder would store).
+        self.node.create_subscription(Mesh, "surface_mesh", self.meshes.append, MESH_QOS, raw=True)
+        self.node.create_subscription(PointCloud2, "surface_points", self.points.append, 2, raw=True)
+        self.depth = depth
+        self.sent = 0
+        self.streaming = threading.Event()
+        if stream:
+            self.streaming.set()
+        self._stop = threading.Event()
+        self.spinner = Spinner(self.node)
+        self.thread = threading.Thread(target=self._publish, daemon=True)
+        self.thread.start()
+
+    def _publish(self):
+        from gfem_ros.rate import FixedRate
+
+        rate = FixedRate(1000.0)
+        while rate.wait(self._stop):
+            if not self.streaming.is_set():
+                continue
+            p = np.array([0.0, 0.0, 0.005 - self.depth])  # 5 mm sphere on the top face, pressed `depth`
+            self.pose_pub.publish(adapt.pose_stamped_msg(p, [0.0, 0.0, 0.0, 1.0], self.node.get_clock().now().to_msg(), "world"))
+            self.sent += 1
+
+    def close(self):
+        self._stop.set()
+        self.thread.join()
+        self.spinner.shutdown()
+        self.node.destroy_node()
+
+
+def test_wrench_at_haptic_rate_mesh_and_points(ros, gfem):
+    dev = Device(ros, depth=0.002)
     try:
-        listener = rclpy.create_node("gfem_test_listener")
-        received = []
-        listener.create_subscription(DiagnosticArray, "/diagnostics", received.append, 10)
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and len(received) < 2:
-            rclpy.spin_once(listener, timeout_sec=0.2)
-            assert node_proc.poll() is None, node_proc.stdout.read()
-        assert len(received) >= 2, "no /diagnostics from gfem_node"
-        values = {kv.key: kv.value for kv in received[-1].status[0].values}
-        assert int(values["steps"]) > 0 and float(values["step_ms_median"]) > 0
-        listener.destroy_node()
+        wait_for(lambda: len(dev.wrenches) > 200 and dev.meshes and dev.points, 60, "wrench, mesh and points")
+        start, n0 = time.monotonic(), len(dev.wrenches)
+        time.sleep(2.0)
+        rate = (len(dev.wrenches) - n0) / (time.monotonic() - start)
+        # 1000 Hz asked; a 2-core machine shares its cores between the device thread, the node's
+        # simulation and haptic threads and two executors, so allow half.
+        assert rate > 500.0, f"wrench rate {rate:.0f} Hz"
+        _, last = dev.wrenches[-1]
+        assert last.header.frame_id == "tool"
+        force, _, _, _ = adapt.wrench_from_msg(last)
+        assert np.all(np.isfinite(force))
+        # Pressing down pushes the tool up. Not exactly up: the 1k-tet lattice under the tool is not
+        # mirror-symmetric (its tets are split along diagonals), which tilts the contact normal.
+        assert force[2] > 0.0 and force[2] > 2 * np.hypot(force[0], force[1]), f"force on the tool {force}"
+        assert np.linalg.norm(force) <= gfem.params["max_force"] + 1e-9
+
+        V, F = adapt.mesh_from_cdr(dev.meshes[-1])
+        assert F.shape == gfem.sim.visual.triangles.shape and np.array_equal(F, gfem.sim.visual.triangles)
+        points = adapt.pointcloud2_points(dev.points[-1])
+        assert points.shape == V.shape  # point i is mesh vertex i, every frame
+        assert points[:, 2].min() < -0.0015, "the dent under the tool shows in the surface points"
+        d = gfem.diagnostics()
+        assert d["poses_received"] > 100 and d["poses_rejected"] == 0
+        assert d["pose_to_wrench_ms_median"] < 10.0
     finally:
-        rclpy.try_shutdown()
-        node_proc.terminate()
-        node_proc.wait(timeout=20)
+        dev.close()
+
+
+def test_cut_line_changes_topology_and_reset_restores_rest(ros, gfem):
+    from std_srvs.srv import Trigger
+
+    dev = Device(ros, depth=-0.002)  # hovering 2 mm above the surface
+    try:
+        wait_for(lambda: dev.meshes, 60, "the first surface_mesh (transient local)")
+        _, F0 = adapt.mesh_from_cdr(dev.meshes[-1])
+        line = np.array([[-0.03, 0.0, 0.001], [0.0, 0.0, 0.001], [0.03, 0.0, 0.001]])
+        dev.cut_pub.publish(adapt.polygon_stamped_msg(line, 0.0, "world"))
+        wait_for(lambda: len(dev.meshes) >= 2, 30, "a new surface_mesh after the cut")
+        _, F1 = adapt.mesh_from_cdr(dev.meshes[-1])
+        assert len(F1) > len(F0), "the cut adds crack faces to the surface"
+        assert gfem.sim.state.damaged_edge_count > 0 and gfem.stats["cut_edges"] > 0
+
+        client = dev.node.create_client(Trigger, "gfem/reset")
+        assert client.wait_for_service(timeout_sec=10.0)
+        future = client.call_async(Trigger.Request())
+        wait_for(future.done, 30, "the reset service")
+        assert future.result().success, future.result().message
+        wait_for(lambda: len(dev.meshes) >= 3, 10, "the rest surface_mesh after reset")
+        _, F2 = adapt.mesh_from_cdr(dev.meshes[-1])
+        assert np.array_equal(F2, F0)
+        assert gfem.sim.state.damaged_edge_count == 0
+        rest = gfem.sim.model.mesh.vertices
+        # The tool hovers above the surface, so the body stays at rest.
+        assert np.abs(gfem.sim.positions() - rest).max() < 1e-9
+    finally:
+        dev.close()
+
+
+def test_bad_inputs_are_rejected_and_the_node_keeps_running(ros, gfem):
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.parameter import Parameter
+
+    dev = Device(ros, depth=0.0, stream=False)  # the bad poses must not be overwritten (depth 1)
+    try:
+        wait_for(lambda: dev.pose_pub.get_subscription_count() > 0 and dev.wrenches, 30, "discovery")
+        bad = PoseStamped()
+        bad.pose.position.x = float("nan")
+        bad.pose.orientation.w = 1.0
+        zero_q = PoseStamped()
+        zero_q.pose.orientation.w = 0.0  # quaternion (0, 0, 0, 0); the message default is w = 1
+        for msg in (bad, zero_q):
+            dev.pose_pub.publish(msg)
+            time.sleep(0.2)
+        dev.cut_pub.publish(adapt.polygon_stamped_msg(np.zeros((1, 3)), 0.0, "world"))  # one point
+        wait_for(lambda: gfem.stats["poses_rejected"] >= 2 and gfem.stats["cuts_rejected"] >= 1, 20, f"rejections {gfem.stats}")
+        # Parameters: ranges and read-only flags by rclpy, vectors and choices by the node.
+        results = gfem.set_parameters([Parameter("rate_hz", value=1.0e6)])
+        assert not results[0].successful
+        results = gfem.set_parameters([Parameter("cut_direction", value=[0.0, 0.0, 0.0])])
+        assert not results[0].successful and "cut_direction" in results[0].reason
+        results = gfem.set_parameters([Parameter("scene", value="cantilever")])
+        assert not results[0].successful
+        assert gfem.set_parameters([Parameter("marker_hz", value=0.0)])[0].successful
+        assert gfem.stats["poses_received"] == 0
+        dev.streaming.set()
+        wait_for(lambda: gfem.stats["poses_received"] > 100, 10, "good poses after the bad ones")
+        n = len(dev.wrenches)
+        wait_for(lambda: len(dev.wrenches) > n + 100, 10, "wrenches after the bad input")
+    finally:
+        dev.close()
+
+
+def test_separate_processes_node_and_teleop(ros_env, tmp_path):
+    """gfem_node and gfem_teleop as a user would start them; the device reports what it got."""
+    log = open(tmp_path / "gfem_node.log", "w+")  # a file, not a pipe nobody drains
+    node = subprocess.Popen([sys.executable, "-m", "gfem_ros.node", "--ros-args", *sum((["-p", s] for s in SCENE), []),
+                             "-p", "marker_hz:=0.0"],
+                            env=ros_env, stdout=log, stderr=subprocess.STDOUT, text=True)
+    try:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        rclpy.init()
+        try:
+            listener = rclpy.create_node("test_listener")
+            diagnostics = []
+            listener.create_subscription(DiagnosticArray, "/diagnostics", diagnostics.append, 10)
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline and not diagnostics:  # the node is up (kernels cached)
+                rclpy.spin_once(listener, timeout_sec=0.2)
+                assert node.poll() is None, (tmp_path / "gfem_node.log").read_text()
+            assert diagnostics, "no /diagnostics from gfem_node"
+            teleop = subprocess.run([sys.executable, "-m", "gfem_ros.teleop", "--ros-args", "-p", "motion:=palpate",
+                                     "-p", "duration:=3.0", "-p", "summary:=true", "-p", "reliable:=true"],
+                                    env=ros_env, capture_output=True, text=True, timeout=60)
+            assert teleop.returncode == 0, teleop.stderr
+            summary = json.loads(teleop.stdout.strip().splitlines()[-1])
+            assert summary["poses_published"] > 2000  # 3 s at 1 kHz, with slack for a busy machine
+            assert summary["wrench_rate_hz"] > 500.0, summary  # see the in-process test for the margin
+            assert summary["max_force_n"] > 0.0, ("palpation is felt", (tmp_path / "gfem_node.log").read_text())
+            finished = time.time()
+            def after_run(msgs):  # the queue may still hold reports from before the run
+                return [m for m in msgs if m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec > finished]
+            while time.monotonic() < deadline and not after_run(diagnostics):
+                rclpy.spin_once(listener, timeout_sec=0.2)
+            values = {kv.key: kv.value for kv in after_run(diagnostics)[-1].status[0].values}
+            # Only the latest pose counts (depth 1): a busy executor skips some; it must see many.
+            assert int(values["poses_received"]) > 0.2 * summary["poses_published"], values
+            assert int(values["steps"]) > 0 and int(values["wrenches_published"]) > 0
+            listener.destroy_node()
+        finally:
+            rclpy.try_shutdown()
+    finally:
+        node.terminate()
+        node.wait(timeout=20)
+
+
+def test_teleop_motions_are_smooth_and_touch_the_surface():
+    from gfem_ros import teleop
+
+    t = np.linspace(0.0, 4.0, 4001)
+    for motion in teleop.MOTIONS:
+        x = np.array([teleop.position(motion, s) for s in t])
+        v = np.diff(x, axis=0) / 1e-3
+        assert np.all(np.isfinite(x)) and np.abs(np.diff(v, axis=0)).max() < 1.0, motion  # no velocity jumps
+    palpate = np.array([teleop.position("palpate", s, depth=0.003) for s in t])
+    assert np.isclose(palpate[:, 2].min(), 0.005 - 0.003) and np.isclose(palpate[:, 2].max(), 0.005)
+    with pytest.raises(ValueError, match="motion"):
+        teleop.position("wiggle", 0.0)

@@ -1,0 +1,184 @@
+"""gfem_teleop: a scripted haptic device. Publishes a device-like PoseStamped stream at 1 kHz.
+
+    gfem_teleop --ros-args -p motion:=palpate -p depth:=0.003
+
+The motions are written relative to a contact point on the tissue surface (default: the middle of
+the `block` scene's top face, the origin) for a sphere of `tool_radius`: `position(motion, t)` is
+where the tool centre is at time t, so the scripted device touches the surface where a user would.
+
+  hold     hover 5 mm above the surface
+  palpate  press `depth` in and out, once per `period` (raised cosine: smooth, no velocity jumps)
+  drag     press `depth` in over half a period, then slide +-`amplitude` along x
+  cut      slide along x across the surface and, half way, publish the traced line on `cut_line`
+  tear     press 2 * `depth` in and pull sideways fast (4 * amplitude / period): a shear that tears
+           a fracturing scene
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PolygonStamped, PoseStamped, WrenchStamped
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+import msg_adapters as adapt
+
+from .rate import FixedRate
+
+MOTIONS = ("hold", "palpate", "drag", "cut", "tear")
+
+
+def _raised(t: float, period: float) -> float:
+    """0 -> 1 -> 0 over one period, smooth."""
+    return 0.5 * (1.0 - np.cos(2.0 * np.pi * t / period))
+
+
+def _ramp(t: float, duration: float) -> float:
+    """0 -> 1 over `duration`, smooth, then 1."""
+    s = min(max(t / duration, 0.0), 1.0)
+    return s * s * (3.0 - 2.0 * s)
+
+
+def position(motion: str, t: float, contact=(0.0, 0.0, 0.0), tool_radius: float = 0.005, depth: float = 0.003,
+             amplitude: float = 0.02, period: float = 2.0) -> np.ndarray:
+    """Tool centre [m] at time t [s] of a scripted motion (see the module docstring)."""
+    c = np.asarray(contact, float)
+    touching = c + np.array([0.0, 0.0, tool_radius])  # the sphere rests on the surface
+    if motion == "hold":
+        return touching + np.array([0.0, 0.0, 0.005])
+    if motion == "palpate":
+        return touching - np.array([0.0, 0.0, depth * _raised(t, period)])
+    if motion == "drag":
+        press = depth * _ramp(t, 0.5 * period)
+        slide = amplitude * np.sin(2.0 * np.pi * max(t - 0.5 * period, 0.0) / period)
+        return touching + np.array([slide, 0.0, -press])
+    if motion == "cut":
+        x = -amplitude + 2.0 * amplitude * _ramp(t, period)
+        return touching + np.array([x, 0.0, 0.002])
+    if motion == "tear":
+        press = 2.0 * depth * _ramp(t, 0.5 * period)
+        pull = 4.0 * amplitude * _ramp(t - 0.5 * period, period)
+        return touching + np.array([pull, 0.0, -press])
+    raise ValueError(f"motion is {motion!r}; allowed: {', '.join(MOTIONS)}")
+
+
+def cut_polyline(t: float, contact=(0.0, 0.0, 0.0), amplitude: float = 0.02, period: float = 2.0, points: int = 8) -> np.ndarray:
+    """The line the `cut` motion has traced on the surface by time t (slightly above it, so the
+    swept cut surface starts outside the body)."""
+    c = np.asarray(contact, float)
+    x = np.linspace(-amplitude, -amplitude + 2.0 * amplitude * _ramp(t, period), points)
+    return np.stack([c[0] + x, np.full(points, c[1]), np.full(points, c[2] + 0.001)], axis=1)
+
+
+class TeleopNode(Node):
+    def __init__(self, name: str = "gfem_teleop", **kwargs):
+        super().__init__(name, **kwargs)
+        defaults = {"motion": "palpate", "rate_hz": 1000.0, "contact": [0.0, 0.0, 0.0], "tool_radius": 0.005,
+                    "depth": 0.003, "amplitude": 0.02, "period": 2.0, "duration": 0.0, "frame_id": "world",
+                    "reliable": False, "summary": False}
+        for k, v in defaults.items():
+            self.declare_parameter(k, v)
+        self.p = {k: self.get_parameter(k).value for k in defaults}
+        if self.p["motion"] not in MOTIONS:
+            raise ValueError(f"parameter motion is {self.p['motion']!r}; allowed: {', '.join(MOTIONS)}")
+        reliability = ReliabilityPolicy.RELIABLE if self.p["reliable"] else ReliabilityPolicy.BEST_EFFORT
+        qos = QoSProfile(depth=1, reliability=reliability, history=HistoryPolicy.KEEP_LAST)
+        self.pose_pub = self.create_publisher(PoseStamped, "tool/measured_cp", qos)
+        self.cut_pub = self.create_publisher(PolygonStamped, "cut_line", 10)
+        # Like a device driver it also takes the force command back, and measures what it gets.
+        self.create_subscription(WrenchStamped, "tool/contact_wrench", self._on_wrench, 10)
+        self.wrench_arrivals = []
+        self.wrench_ages_ms = []
+        self.max_force = 0.0
+        self.published = 0
+        self.cut_sent = False
+        self.done = threading.Event()
+        self._stop = threading.Event()
+        self._thread = None
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._loop, name="gfem-teleop", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+
+    def _on_wrench(self, msg: WrenchStamped) -> None:
+        force, _, stamp, _ = adapt.wrench_from_msg(msg)
+        self.wrench_arrivals.append(time.monotonic())
+        # The node stamps each wrench with the stamp of the pose it answers: its age is the
+        # pose-to-wrench latency as the device sees it (same clock on one machine).
+        self.wrench_ages_ms.append(1e3 * (1e-9 * self.get_clock().now().nanoseconds - stamp))
+        self.max_force = max(self.max_force, float(np.linalg.norm(force)))
+
+    def summary(self) -> dict:
+        """What the device side saw: poses sent, wrench rate and latency, largest force."""
+        arrivals = np.array(self.wrench_arrivals)
+        ages = np.array(self.wrench_ages_ms[len(self.wrench_ages_ms) // 10:])  # past discovery
+        span = arrivals[-1] - arrivals[0] if arrivals.size > 1 else 0.0
+        return {
+            "motion": self.p["motion"],
+            "poses_published": self.published,
+            "wrenches_received": int(arrivals.size),
+            "wrench_rate_hz": float((arrivals.size - 1) / span) if span > 0 else 0.0,
+            "pose_to_wrench_ms_median": float(np.median(ages)) if ages.size else None,
+            "pose_to_wrench_ms_p99": float(np.percentile(ages, 99)) if ages.size else None,
+            "max_force_n": self.max_force,
+            "cut_sent": self.cut_sent,
+        }
+
+    def _loop(self) -> None:
+        p = self.p
+        # A scripted motion starts once someone listens (discovery takes up to a few seconds), so
+        # the simulation sees all of it; a real device would just stream.
+        waited = time.monotonic()
+        while self.pose_pub.get_subscription_count() == 0 and time.monotonic() - waited < 10.0:
+            if self._stop.wait(0.01):
+                return
+        rate = FixedRate(p["rate_hz"])
+        t0 = self.get_clock().now().nanoseconds
+        args = dict(contact=p["contact"], tool_radius=p["tool_radius"], depth=p["depth"], amplitude=p["amplitude"], period=p["period"])
+        q = np.array([0.0, 0.0, 0.0, 1.0])
+        while rate.wait(self._stop):
+            now = self.get_clock().now()
+            t = 1e-9 * (now.nanoseconds - t0)
+            if p["duration"] > 0 and t > p["duration"]:
+                break
+            self.pose_pub.publish(adapt.pose_stamped_msg(position(p["motion"], t, **args), q, now.to_msg(), p["frame_id"]))
+            self.published += 1
+            if p["motion"] == "cut" and not self.cut_sent and t >= 0.5 * p["period"]:
+                line = cut_polyline(t, p["contact"], p["amplitude"], p["period"])
+                self.cut_pub.publish(adapt.polygon_stamped_msg(line, now.to_msg(), p["frame_id"]))
+                self.cut_sent = True
+        self.done.set()
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = TeleopNode()
+        node.start()
+        while rclpy.ok() and not node.done.is_set():
+            rclpy.spin_once(node, timeout_sec=0.1)  # parameter services
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.stop()
+            if node.p["summary"]:
+                print(json.dumps(node.summary()), flush=True)
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

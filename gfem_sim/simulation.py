@@ -1,0 +1,186 @@
+"""One interactive session's physics: a scene, a tool driven from outside, cuts, the surface.
+
+This is what the ROS node (and replay) drives; it knows nothing of ROS. Data flows one way:
+
+    set_tool_pose / cut  ->  step()  ->  local_model (haptic loop), surface(), StepReport
+
+Each step: pending cuts are applied to the current state (edges crossed by the swept surface are
+damaged), the tool is placed at its latest pose (backward Euler: the end-of-step pose), the solver
+advances the state by dt, and the local contact model for the haptic loop is refreshed. The visual
+surface is rebuilt only when the damage changed (its topology), and evaluated every frame.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+import warp as wp
+
+from . import linalg
+from .contact import Tool, quaternion_to_matrix
+from .errors import GfemError
+from .fracture import cut_polyline
+from .haptics import LocalContactModel
+from .state import State
+from .visual import build_visual_surface
+
+__all__ = ["Simulation", "StepReport", "device_tool"]
+
+
+@dataclass
+class StepReport:
+    """What one step did (host side, for diagnostics)."""
+
+    time: float
+    """Simulation time at the end of the step [s]."""
+    step_ms: float
+    """Wall time of the step including the local contact model [ms]."""
+    local_model_ms: float
+    damaged_edges: int
+    cut_edges: int
+    """Edges newly damaged by cuts applied in this step."""
+    topology_changed: bool
+    residual: float
+    """Relative residual |b - A dv| / |b| of the last linear solve (0 if b = 0)."""
+    finite: bool
+    force: np.ndarray
+    """Force on the tool [N], world frame."""
+
+
+def device_tool(scene, shape: str = "sphere", radius: float = 0.005, smoothing: float = 0.5) -> Tool:
+    """The user's tool for `scene`: a rigid `shape` of `radius` [m], its contact stiffness sized by
+    the elements h under the middle of the top face (as the indentation set-up), parked 1 cm above.
+
+    smoothing: depth over which the contact stiffness ramps in, in units of h. The static Hertz
+    set-up uses 0.05 h; a tool moving every step needs a wider ramp: with 0.05 h one Newton
+    iteration per step lags the converged force by ~0.3 s and overshoots it twice on a 2 s
+    palpation (block, 2k tets), with 0.5 h and two iterations it follows it within a few
+    percent (docs/node.md)."""
+    from .cli import indentation_tool
+
+    tool = indentation_tool(scene, shape, radius, depth=-0.01)
+    return replace(tool, smoothing=tool.smoothing * smoothing / 0.05)
+
+
+class Simulation:
+    """A scene stepped with a tool whose pose is set from outside (a haptic device).
+
+    scene: a loaded `Scene`; device: Warp device; tool: the device's tool (`device_tool`);
+    solver_overrides: passed to `Scene.make_solver` (e.g. grid="50/1000/all");
+    cut_direction [m] (3,), cut_depth [m]: how a cut polyline is swept into the body;
+    stiffness_every: refresh the contact stiffness every k steps (the force every step);
+    dt: time step [s] (None: the scene's). A real-time driver sets it to its period.
+    """
+
+    def __init__(self, scene, device, tool: Tool | None = None, solver_overrides: dict | None = None,
+                 cut_direction=(0.0, 0.0, -1.0), cut_depth: float = 0.02, stiffness_every: int = 1, dt: float | None = None):
+        self.scene = scene
+        self.dt = float(scene.dt if dt is None else dt)
+        self.model = scene.build_model(device)
+        self.solver = scene.make_solver(self.model, **(solver_overrides or {}))
+        self.tool = tool if tool is not None else device_tool(scene)
+        self.cut_direction = np.asarray(cut_direction, float)
+        self.cut_depth = float(cut_depth)
+        self.stiffness_every = max(1, int(stiffness_every))
+        self.control = scene.make_control(self.model)
+        self._rest = State(self.model)
+        self.state, self._next = State(self.model), State(self.model)
+        self._lock = threading.Lock()  # guards the pose and the cut queue (set from other threads)
+        self._residual = wp.zeros_like(self.solver.b)
+        self.reset()
+
+    # -- inputs (any thread) -----------------------------------------------------------------
+    def set_tool_pose(self, position, orientation) -> None:
+        """The tool pose for the next step: position [m] (3,), unit quaternion (x, y, z, w)."""
+        p = np.asarray(position, float)
+        q = np.asarray(orientation, float)
+        quaternion_to_matrix(q)  # raises GfemError on a zero or non-finite quaternion
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise GfemError(f"tool position must be 3 finite numbers, got {p.tolist()}")
+        with self._lock:
+            self._pose = (p, q / np.linalg.norm(q))
+
+    def cut(self, polyline, direction=None, depth: float | None = None) -> None:
+        """Queue a cut: `polyline` (k, 3) [m] swept `depth` along `direction`, applied next step."""
+        from .fracture import swept_polyline_triangles
+
+        direction = self.cut_direction if direction is None else np.asarray(direction, float)
+        depth = self.cut_depth if depth is None else float(depth)
+        swept_polyline_triangles(polyline, direction, depth)  # validate now, in the caller's thread
+        with self._lock:
+            self._cuts.append((np.asarray(polyline, float), direction, depth))
+
+    # -- the step (one thread) ---------------------------------------------------------------
+    def reset(self) -> None:
+        """Back to the rest state: no damage, no motion, tool parked where it was set."""
+        self.state.assign(self._rest)
+        self._next.assign(self._rest)
+        # A new version makes the multigrid re-check the (now empty) damage and undo its splits.
+        self.state.damage_version = self._next.damage_version = getattr(self, "_version", 0) + 1
+        self._version = self.state.damage_version
+        with self._lock:
+            self._pose = (self.tool.position.copy(), self.tool.orientation.copy())
+            self._cuts = []
+        self.time = 0.0
+        self.steps = 0
+        self.topology_version = 0
+        self.visual = build_visual_surface(self.model.mesh)
+        self._damaged_seen = 0
+        self._stiffness = np.zeros((3, 3))
+        self._torque_stiffness = np.zeros((3, 3))
+        self.local_model = LocalContactModel(self.tool.position.copy(), np.zeros(3), np.zeros(3), self._stiffness, self._torque_stiffness)
+
+    def step(self) -> StepReport:
+        t0 = time.perf_counter()
+        with self._lock:
+            (p, q), cuts, self._cuts = self._pose, self._cuts, []
+        cut_count = sum(cut_polyline(self.model, self.state, *c) for c in cuts)
+        self.tool = replace(self.tool, position=p, orientation=q)
+        self.control.set_tools([self.tool])
+        self.solver.step(self.state, self._next, self.control, self.dt)
+        self.state, self._next = self._next, self.state
+        self.steps += 1
+        self.time += self.dt
+
+        residual = self._linear_residual()  # before the local model, which reuses A, b and dv
+        t1 = time.perf_counter()
+        force, torque, _ = self.solver.contact_wrench(self.state, self.control)
+        if self.steps % self.stiffness_every == 0 or not np.any(self._stiffness):
+            local = self.solver.contact_stiffness(self.state, self.control, self.dt)
+            self._stiffness, self._torque_stiffness = local.stiffness, local.torque_stiffness
+        self.local_model = LocalContactModel(p.copy(), force[0], torque[0], self._stiffness, self._torque_stiffness, self.time)
+        local_ms = 1e3 * (time.perf_counter() - t1)
+
+        damaged = self.state.damaged_edge_count
+        changed = damaged != self._damaged_seen
+        if changed:
+            self._damaged_seen = damaged
+            self.visual = build_visual_surface(self.model.mesh, self.state.damage.numpy() != 0, self.state.cut_parameter.numpy())
+            self.topology_version += 1
+        return StepReport(
+            time=self.time, step_ms=1e3 * (time.perf_counter() - t0), local_model_ms=local_ms,
+            damaged_edges=damaged, cut_edges=cut_count, topology_changed=changed,
+            residual=residual, finite=bool(np.all(np.isfinite(force))), force=force[0],
+        )
+
+    def _linear_residual(self) -> float:
+        s = self.solver
+        linalg.residual(s.A, s.b, s.dv, self._residual)
+        b = np.linalg.norm(s.b.numpy())
+        return float(np.linalg.norm(self._residual.numpy()) / b) if b > 0 else 0.0
+
+    # -- outputs -----------------------------------------------------------------------------
+    def positions(self) -> np.ndarray:
+        """Node positions [m] (n, 3)."""
+        return self.state.positions.numpy()
+
+    def surface(self, positions: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The watertight visual surface now: vertices [m] (V, 3) and triangles (T, 3) int32."""
+        return self.visual.vertices(self.positions() if positions is None else positions), self.visual.triangles
+
+    def tool_frame_wrench(self, force, torque) -> tuple[np.ndarray, np.ndarray]:
+        """A world-frame wrench expressed in the tool's frame (R^T f, R^T t)."""
+        return self.tool.to_tool_frame(force, torque)
