@@ -1,7 +1,25 @@
-# Parameters of gfem_node: gfem_node --ros-args --params-file config/gfem.yaml
+# Parameters of gfem_node (their defaults): gfem_node --ros-args --params-file config/gfem.yaml
+# Ranges and meaning: gfem_ros/parameters.py (also `ros2 param describe /gfem <name>`).
 gfem:
   ros__parameters:
-    scene: hanging_sphere
-    device: cpu
-    resolution: 5k
+    scene: block  # read-only
+    resolution: 5k  # read-only
+    device: cpu  # read-only
+    grid: ''  # read-only
+    newton_iterations: 2  # read-only
+    contact_smoothing: 0.5  # read-only
     rate_hz: 100.0
+    haptic_rate_hz: 1000.0
+    mesh_publish_hz: 30.0
+    marker_hz: 5.0
+    world_frame: world
+    tool_frame: tool
+    tool_shape: sphere  # read-only
+    tool_radius: 0.005  # read-only
+    max_force: 10.0
+    force_scale: 1.0
+    pose_scale: 1.0
+    pose_offset: [0.0, 0.0, 0.0]
+    cut_direction: [0.0, 0.0, -1.0]
+    cut_depth: 0.02
+    stiffness_every: 1

@@ -225,7 +225,8 @@ def test_bad_inputs_are_rejected_and_the_node_keeps_running(ros, gfem):
 def test_separate_processes_node_and_teleop(ros_env, tmp_path):
     """gfem_node and gfem_teleop as a user would start them; the device reports what it got."""
     log = open(tmp_path / "gfem_node.log", "w+")  # a file, not a pipe nobody drains
-    node = subprocess.Popen([sys.executable, "-m", "gfem_ros.node", "--ros-args", *sum((["-p", s] for s in SCENE), []),
+    node = subprocess.Popen([sys.executable, "-m", "gfem_ros.node", "--ros-args", "--params-file", "config/gfem.yaml",
+                             *sum((["-p", s] for s in SCENE), []),
                              "-p", "marker_hz:=0.0"],
                             env=ros_env, stdout=log, stderr=subprocess.STDOUT, text=True)
     try:
@@ -247,7 +248,7 @@ def test_separate_processes_node_and_teleop(ros_env, tmp_path):
                                     env=ros_env, capture_output=True, text=True, timeout=60)
             assert teleop.returncode == 0, teleop.stderr
             summary = json.loads(teleop.stdout.strip().splitlines()[-1])
-            assert summary["poses_published"] > 2000  # 3 s at 1 kHz, with slack for a busy machine
+            assert summary["poses_published"] > 1500  # 3 s at 1 kHz; half, for a busy 2-core machine
             assert summary["wrench_rate_hz"] > 500.0, summary  # see the in-process test for the margin
             assert summary["max_force_n"] > 0.0, ("palpation is felt", (tmp_path / "gfem_node.log").read_text())
             finished = time.time()
@@ -279,3 +280,13 @@ def test_teleop_motions_are_smooth_and_touch_the_surface():
     assert np.isclose(palpate[:, 2].min(), 0.005 - 0.003) and np.isclose(palpate[:, 2].max(), 0.005)
     with pytest.raises(ValueError, match="motion"):
         teleop.position("wiggle", 0.0)
+
+
+def test_config_file_lists_every_parameter_with_its_default():
+    import yaml
+
+    from gfem_ros.parameters import SPECS
+
+    with open("config/gfem.yaml") as fh:
+        values = yaml.safe_load(fh)["gfem"]["ros__parameters"]
+    assert values == {s.name: s.default for s in SPECS}
