@@ -31,7 +31,7 @@ CONFIGS = [
 
 
 def palpation(scene, device, overrides, smoothing, dt, duration):
-    from gfem_ros import teleop
+    from gfem_ros import motions as teleop
     from gfem_sim.simulation import Simulation, device_tool
 
     sim = Simulation(scene, device, tool=device_tool(scene, "sphere", 0.005, smoothing), solver_overrides=overrides, dt=dt)

@@ -12,7 +12,6 @@ import os
 import subprocess
 import sys
 import threading
-import time
 
 from rclpy.parameter import Parameter
 
@@ -67,4 +66,4 @@ def print_summary(result: dict) -> None:
           f"pose-to-wrench {d['pose_to_wrench_ms_median']:.2f} ms median (p99 {d['pose_to_wrench_ms_p99']:.2f}), "
           f"max force {d['max_force_n']:.3f} N")
     print(f"  surface      {n['meshes_published']} meshes, {n['points_published']} point frames, {n['markers_published']} markers; "
-          f"{n['damaged_edges']} damaged edges, residual {n['residual']:.2e}")
+          f"{n['damaged_edges']} damaged edges, last linear residual {n['linear_residual']:.2f}")

@@ -96,7 +96,7 @@ class GfemNode(Node):
         self._last_report = None
         self._sim_rate = FixedRate(p["rate_hz"])
         self._haptic_rate = FixedRate(p["haptic_rate_hz"])
-        self._started = time.monotonic()
+        self._first_step = None  # monotonic time of the first step: the real-time factor's origin
 
         self.create_subscription(PoseStamped, "tool/measured_cp", self._on_pose, POSE_QOS)
         self.create_subscription(PolygonStamped, "cut_line", self._on_cut_line, 10)
@@ -209,6 +209,7 @@ class GfemNode(Node):
         while self._sim_rate.wait(self._stop):
             if self._reset_request is not None:
                 self._do_reset()
+            self._first_step = self._first_step or time.monotonic()
             report = self.sim.step()
             with self._haptic_lock:
                 self.haptic.update(self.sim.local_model)
@@ -276,7 +277,7 @@ class GfemNode(Node):
 
     def diagnostics(self) -> dict:
         """The numbers /diagnostics reports, as a dict (also used by the demo's summary)."""
-        elapsed = time.monotonic() - self._started
+        elapsed = time.monotonic() - (self._first_step or time.monotonic())
         step_ms = np.array(self._step_ms) if self._step_ms else np.zeros(1)
         latency = np.array(self._latency_ms) if self._latency_ms else np.full(1, np.nan)
         report = self._last_report
@@ -294,7 +295,9 @@ class GfemNode(Node):
             "haptic_rate_hz": self._haptic_rate.ticks / elapsed if elapsed > 0 else 0.0,
             "pose_to_wrench_ms_median": float(np.median(latency)),
             "pose_to_wrench_ms_p99": float(np.percentile(latency, 99)),
-            "residual": report.residual if report else 0.0,
+            # |b - A dv| / |b| of the last Newton iteration's linear solve: one multigrid cycle
+            # leaves a large fraction of a small b (the first iteration did most of the work).
+            "linear_residual": report.residual if report else 0.0,
             "damaged_edges": report.damaged_edges if report else 0,
             "topology_version": sim.topology_version,
             "haptic_energy_dissipated_j": self.haptic.dissipated,
