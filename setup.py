@@ -28,6 +28,9 @@ setup(
             "gfem = gfem_sim.cli:main",
             "gfem_node = gfem_ros.node:main",
             "gfem_teleop = gfem_ros.teleop:main",
+            # Rerun finds external importers on PATH by these prefixes ("rerun-loader-" before 0.32)
+            "rerun-importer-gfem = gfem_ros.viewer:rerun_loader_main",
+            "rerun-loader-gfem = gfem_ros.viewer:rerun_loader_main",
         ],
     },
 )

@@ -40,6 +40,25 @@ def _timed(fn, device, repeats):
     return 1e3 * float(np.median(times))
 
 
+def kernel_times(fn, device, repeats=20):
+    """GPU time per step of each kernel, memset and copy (Warp's CUDA activity timing, uncaptured
+    launches: the sum exceeds the graph's step time by nothing but the gaps between launches)."""
+    import warp as wp
+
+    totals, counts = {}, {}
+    wp.synchronize_device(device)
+    wp.timing_begin(cuda_filter=wp.TIMING_ALL)
+    for _ in range(repeats):
+        fn()
+    results = wp.timing_end()
+    for r in results:
+        totals[r.name] = totals.get(r.name, 0.0) + r.elapsed / repeats
+        counts[r.name] = counts.get(r.name, 0) + 1
+    rows = sorted(({"name": k, "ms_per_step": v, "calls_per_step": counts[k] / repeats} for k, v in totals.items()),
+                  key=lambda row: -row["ms_per_step"])
+    return {"total_ms": sum(totals.values()), "top": rows[:25]}
+
+
 def profile(device_name, resolution, grid, preset, repeats):
     import warp as wp
     import warp.optim.linear as wpl
@@ -77,6 +96,9 @@ def profile(device_name, resolution, grid, preset, repeats):
     out = {"device": dev.name if dev.is_cuda else "cpu", "tet_count": model.tet_count, "node_count": n, "grid": grid, "preset": preset}
     for name, fn in (("assemble_ms", assemble), ("prepare_ms", prepare), ("solve_ms", solve), ("step_ms", step)):
         out[name] = _timed(fn, dev, repeats)
+
+    if dev.is_cuda:
+        out["kernels"] = kernel_times(step, dev, repeats=20)
 
     coarsest = solver.linear.levels[-1]
     iters = solver.linear.options.coarse_iterations

@@ -17,7 +17,7 @@ from rclpy.parameter import Parameter
 
 
 def run_demo(duration: float = 6.0, motion: str = "palpate", scene: str = "block", resolution: str = "2000",
-             device: str = "cpu", rate_hz: float = 50.0) -> dict:
+             device: str = "cpu", rate_hz: float = 50.0, record: str | None = None) -> dict:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -31,6 +31,8 @@ def run_demo(duration: float = 6.0, motion: str = "palpate", scene: str = "block
         print(f"gfem demo: starting gfem_node ({scene}, {resolution} tets, {device}, {rate_hz:g} Hz)", file=sys.stderr, flush=True)
         overrides = [Parameter("scene", value=scene), Parameter("resolution", value=str(resolution)),
                      Parameter("device", value=device), Parameter("rate_hz", value=float(rate_hz))]
+        if record:
+            overrides.append(Parameter("record", value=str(record)))
         node = GfemNode(parameter_overrides=overrides)
         node.start()
         executor = SingleThreadedExecutor()
@@ -38,8 +40,11 @@ def run_demo(duration: float = 6.0, motion: str = "palpate", scene: str = "block
         spinner = threading.Thread(target=executor.spin, daemon=True)
         spinner.start()
         print(f"gfem demo: scripted device '{motion}' for {duration:g} s", file=sys.stderr, flush=True)
+        lo, hi = node.sim.scene.mesh.bounds
+        contact = [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), hi[2]]  # the middle of the top face
         teleop = subprocess.run(
             [sys.executable, "-m", "gfem_ros.teleop", "--ros-args", "-p", f"motion:={motion}",
+             "-p", "contact:=[" + ", ".join(f"{c:.6f}" for c in contact) + "]",
              "-p", f"duration:={float(duration)}", "-p", "summary:=true"],
             capture_output=True, text=True, timeout=duration + 60,
         )

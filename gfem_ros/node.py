@@ -82,6 +82,7 @@ class GfemNode(Node):
         self._pose_lock = threading.Lock()
         self._pose = None  # (position, quaternion, stamp msg, arrival monotonic, sequence) in scene units
         self._pose_seq = 0
+        self._record_failed = False
         self._reset_request = None  # threading.Event the sim thread sets when done
         self._stop = threading.Event()
         self._threads = []
@@ -98,20 +99,49 @@ class GfemNode(Node):
         self._haptic_rate = FixedRate(p["haptic_rate_hz"])
         self._first_step = None  # monotonic time of the first step: the real-time factor's origin
 
-        self.create_subscription(PoseStamped, "tool/measured_cp", self._on_pose, POSE_QOS)
-        self.create_subscription(PolygonStamped, "cut_line", self._on_cut_line, 10)
+        self.pose_sub = self.create_subscription(PoseStamped, "tool/measured_cp", self._on_pose, POSE_QOS)
+        self.cut_sub = self.create_subscription(PolygonStamped, "cut_line", self._on_cut_line, 10)
         self.wrench_pub = self.create_publisher(WrenchStamped, "tool/contact_wrench", 10)
         self.mesh_pub = self.create_publisher(Mesh, "surface_mesh", MESH_QOS)
         self.points_pub = self.create_publisher(PointCloud2, "surface_points", 2)
         self.marker_pub = self.create_publisher(Marker, "surface_marker", 2)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_service(Trigger, "~/reset", self._on_reset)
+        self.recorder = None
+        if p["record"]:
+            self._start_recording(p["record"], p["record_layout"])
         self.create_timer(1.0, self._publish_diagnostics)
         m = self.sim.model
         self.get_logger().info(
             f"scene {scene.name}: {m.tet_count} tets, {m.node_count} nodes on {device}; "
             f"{p['rate_hz']:g} Hz simulation (dt {self.sim.dt:g} s), {p['haptic_rate_hz']:g} Hz wrench"
         )
+
+    # -- recording -------------------------------------------------------------------------------
+    def _start_recording(self, path: str, layout: str) -> None:
+        from .session import SessionRecorder
+
+        self.recorder = SessionRecorder(path, self.params, layout)
+        self._recorded = {}
+        for endpoint, qos in ((self.pose_sub, POSE_QOS), (self.cut_sub, None), (self.wrench_pub, None), (self.mesh_pub, MESH_QOS),
+                              (self.points_pub, None), (self.diag_pub, None)):
+            topic = endpoint.topic_name  # resolved, as ros2 bag records it
+            type_name = _type_name(endpoint.msg_type)
+            self.recorder.add_topic(topic, type_name, qos or endpoint.qos_profile)
+            self._recorded[endpoint] = topic
+        self.get_logger().info(f"recording the session to {path}")
+
+    def _record(self, endpoint, data) -> None:
+        topic = self._recorded.get(endpoint) if self.recorder is not None else None
+        if topic is not None:  # the marker is for RViz only: not recorded
+            self.recorder.write(topic, data)
+            if self.recorder.error and not self._record_failed:
+                self._record_failed = True
+                self.get_logger().error(f"recording stopped: {self.recorder.error} (the simulation goes on)")
+
+    def _publish(self, publisher, data) -> None:
+        publisher.publish(data)
+        self._record(publisher, data)
 
     # -- life cycle ------------------------------------------------------------------------------
     def start(self) -> None:
@@ -130,11 +160,16 @@ class GfemNode(Node):
 
     def destroy_node(self):
         self.stop()
+        if self.recorder is not None:
+            self.recorder.close()  # summary and footer: the file is complete
+            self.get_logger().info(f"session recorded to {self.recorder.path}")
+            self.recorder = None
         return super().destroy_node()
 
     # -- inputs (executor thread) ----------------------------------------------------------------
     def _on_pose(self, msg: PoseStamped) -> None:
         arrival = time.monotonic()
+        self._record(self.pose_sub, msg)  # as received, bad ones included
         position, quaternion, _, _ = adapt.pose_from_msg(msg)
         ok, reason = adapt.pose_is_valid(position, quaternion, tol=1e-2)
         if not ok:
@@ -149,6 +184,7 @@ class GfemNode(Node):
         self.stats["poses_received"] += 1
 
     def _on_cut_line(self, msg: PolygonStamped) -> None:
+        self._record(self.cut_sub, msg)
         polyline, frame = adapt.polyline_from_msg(msg)
         if frame and frame != self.params["world_frame"]:
             self._reject("cuts_rejected", f"cut_line rejected: frame_id {frame!r} is not {self.params['world_frame']!r}")
@@ -213,6 +249,8 @@ class GfemNode(Node):
             report = self.sim.step()
             with self._haptic_lock:
                 self.haptic.update(self.sim.local_model)
+            if self.recorder is not None:
+                self.recorder.write_step(self.sim, report)  # before this step's surface frames
             self._step_ms.append(report.step_ms)
             self._local_ms.append(report.local_model_ms)
             self._last_report = report
@@ -224,12 +262,12 @@ class GfemNode(Node):
             points_hz, marker_hz = self.params["mesh_publish_hz"], self.params["marker_hz"]
             if points_hz > 0 and now >= next_points:
                 vertices, _ = self.sim.surface()
-                self.points_pub.publish(adapt.pointcloud2_cdr(vertices, self._stamp(), self.params["world_frame"]))
+                self._publish(self.points_pub, adapt.pointcloud2_cdr(vertices, self._stamp(), self.params["world_frame"]))
                 self.stats["points_published"] += 1
                 next_points = max(next_points + 1.0 / points_hz, now)
             if marker_hz > 0 and now >= next_marker:
                 vertices, triangles = self.sim.surface()
-                self.marker_pub.publish(adapt.marker_cdr(vertices, triangles, stamp=self._stamp(), frame_id=self.params["world_frame"], ns="gfem"))
+                self._publish(self.marker_pub, adapt.marker_cdr(vertices, triangles, stamp=self._stamp(), frame_id=self.params["world_frame"], ns="gfem"))
                 self.stats["markers_published"] += 1
                 next_marker = max(next_marker + 1.0 / marker_hz, now)
 
@@ -244,7 +282,7 @@ class GfemNode(Node):
 
     def _publish_mesh(self) -> None:
         vertices, triangles = self.sim.surface()
-        self.mesh_pub.publish(adapt.mesh_cdr(vertices, triangles))
+        self._publish(self.mesh_pub, adapt.mesh_cdr(vertices, triangles))
         self.stats["meshes_published"] += 1
 
     # -- haptic thread ---------------------------------------------------------------------------
@@ -265,7 +303,7 @@ class GfemNode(Node):
             R = quaternion_to_matrix(quaternion)
             scale = self.params["force_scale"]
             msg = adapt.wrench_stamped_msg(scale * (R.T @ force), scale * (R.T @ torque), stamp, self.params["tool_frame"])
-            self.wrench_pub.publish(msg)
+            self._publish(self.wrench_pub, msg)
             self.stats["wrenches_published"] += 1
             if pose is not None and seq != answered:
                 answered = seq
@@ -303,6 +341,9 @@ class GfemNode(Node):
             "haptic_energy_dissipated_j": self.haptic.dissipated,
         }
         d.update(self.stats)
+        if self.recorder is not None:
+            d["recording"] = self.recorder.path
+            d["recording_error"] = self.recorder.error or ""
         return d
 
     def _publish_diagnostics(self) -> None:
@@ -317,7 +358,13 @@ class GfemNode(Node):
         status.values = [KeyValue(key=k, value=f"{v:.6g}" if isinstance(v, float) else str(v)) for k, v in d.items()]
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self._stamp()
-        self.diag_pub.publish(msg)
+        self._publish(self.diag_pub, msg)
+
+
+def _type_name(msg_type) -> str:
+    """"geometry_msgs/msg/PoseStamped" of a message class."""
+    module = msg_type.__module__.split(".")[0]
+    return f"{module}/msg/{msg_type.__name__}"
 
 
 def prefer_short_gil_slices() -> None:

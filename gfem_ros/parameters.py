@@ -49,6 +49,9 @@ SPECS = [
     Spec("pose_offset", [0.0, 0.0, 0.0], "[m], see pose_scale"),
     Spec("cut_direction", [0.0, 0.0, -1.0], "a cut_line is swept along this direction (world frame)"),
     Spec("cut_depth", 0.02, "... over this depth [m]", (1e-4, 1.0)),
+    Spec("record", "", "record the session to this MCAP path ('' = off); finished on SIGINT/SIGTERM", read_only=True),
+    Spec("record_layout", "file", "file: one .mcap; rosbag2: a folder with metadata.yaml, as ros2 bag writes",
+         read_only=True, choices=("file", "rosbag2")),
     Spec("stiffness_every", 1, "refresh the contact stiffness every k steps (the force every step)", (1, 1000)),
 ]
 BY_NAME = {s.name: s for s in SPECS}

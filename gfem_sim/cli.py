@@ -252,11 +252,44 @@ def _jsonable(d: dict) -> dict:
 def _cmd_demo(args) -> int:
     from gfem_ros.demo import print_summary, run_demo  # ROS only for this command
 
-    result = run_demo(args.duration, args.motion, args.scene, args.resolution, args.device, args.rate)
+    result = run_demo(args.duration, args.motion, args.scene, args.resolution, args.device, args.rate, args.record)
     if args.json:
         print(json.dumps(result))
     else:
         print_summary(result)
+        if args.record:
+            print(f"  recorded     {args.record}: open it with `gfem view {args.record}` (Rerun) or replay it with `gfem replay {args.record}`")
+    return 0
+
+
+def _cmd_session(args) -> int:
+    from pathlib import Path
+
+    if not Path(args.session).exists():
+        raise GfemError(f"session {args.session!r} does not exist")
+    if args.command == "replay":
+        from gfem_ros.session import replay
+
+        result = replay(args.session, device=args.device)
+        ok = result["wrench_max_relative_deviation"] <= args.tolerance and result["topology_reproduced"]
+        result["tolerance"], result["reproduced"] = args.tolerance, ok
+        if args.json:
+            print(json.dumps(result))
+        else:
+            print(f"replayed {result['steps']} steps of {args.session} on {result['device']}: wrench max deviation "
+                  f"{result['wrench_max_deviation_n']:.3g} N ({result['wrench_max_relative_deviation']:.3g} of the largest "
+                  f"{result['wrench_max_n']:.3g} N), surface {result['surface_max_deviation_m']:.3g} m over "
+                  f"{result['surface_frames']} frames, topology {'reproduced' if result['topology_reproduced'] else 'DIFFERENT'}")
+        return 0 if ok else 1
+    if args.command == "play":
+        from gfem_ros.player import play
+
+        result = play(args.session, rate=args.rate)
+        print(json.dumps(result))
+        return 0
+    from gfem_ros.viewer import to_rerun
+
+    to_rerun(args.session, rrd_path=args.save, spawn=args.save is None)
     return 0
 
 
@@ -275,12 +308,27 @@ def main(argv=None) -> int:
     d.add_argument("--device", default="cpu")
     d.add_argument("--rate", type=float, default=50.0, help="simulation rate [Hz] (default 50)")
     d.add_argument("--json", action="store_true", help="print the measurements as one JSON object")
+    d.add_argument("--record", help="record the session to this MCAP file (view it: gfem view FILE)")
+    r = sub.add_parser("replay", help="re-simulate a recorded session and compare with the recording")
+    r.add_argument("session", help="session .mcap (or rosbag2 folder)")
+    r.add_argument("--device", default="cpu")
+    r.add_argument("--json", action="store_true")
+    r.add_argument("--tolerance", type=float, default=1e-6,
+                   help="largest relative wrench deviation accepted (exit 1 above it; default 1e-6)")
+    pl = sub.add_parser("play", help="publish a session's input topics with their original timing (ROS 2)")
+    pl.add_argument("session")
+    pl.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
+    v = sub.add_parser("view", help="show a session in Rerun (or --save it as .rrd)")
+    v.add_argument("session")
+    v.add_argument("--save", help="write a Rerun .rrd file instead of opening the viewer")
     args = parser.parse_args(argv)
     try:
         if args.command == "run":
             return _cmd_run(args)
         if args.command == "demo":
             return _cmd_demo(args)
+        if args.command in ("replay", "play", "view"):
+            return _cmd_session(args)
         return bench.main(args)
     except GfemError as exc:
         print(f"gfem: error: {exc}", file=sys.stderr)

@@ -138,6 +138,8 @@ class Simulation:
         with self._lock:
             (p, q), cuts, self._cuts = self._pose, self._cuts, []
         cut_count = sum(cut_polyline(self.model, self.state, *c) for c in cuts)
+        self.applied_cuts = cuts  # (polyline, direction, depth) of this step, for recording
+        self.step_pose = (p, q)
         self.tool = replace(self.tool, position=p, orientation=q)
         self.control.set_tools([self.tool])
         self.solver.step(self.state, self._next, self.control, self.dt)

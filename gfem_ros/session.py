@@ -1,0 +1,158 @@
+"""Sessions: what the node records, how a recording is replayed, and how a bag stands in for a device.
+
+A session MCAP (`gfem_ros.recording`, as `ros2 bag record` writes it) holds the node's topics as
+they went over the wire (inputs at arrival, outputs at publication) plus three step topics that
+make a replay deterministic, because which pose a step used depends on thread timing:
+
+    /gfem/step/tool_pose  PoseStamped     the pose step k used (scene frame), stamp = its end time
+    /gfem/step/wrench     WrenchStamped   the step's contact force on the tool (world frame)
+    /gfem/step/cut        PolygonStamped  a cut applied at the start of that step
+
+and a metadata record "gfem" with the node's parameters (scene, resolution, rate, solver, ...).
+`replay` rebuilds that simulation, feeds it the step poses and cuts, and compares its wrench and
+surface with the recorded ones.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+import msg_adapters as adapt
+
+STEP_POSE = "/gfem/step/tool_pose"
+STEP_WRENCH = "/gfem/step/wrench"
+STEP_CUT = "/gfem/step/cut"
+METADATA = "gfem"
+
+
+def _ns(t: float) -> int:
+    return int(round(t * 1e9))
+
+
+class SessionRecorder:
+    """The node's side: topics registered once, then raw bytes or messages written as they pass."""
+
+    def __init__(self, path, parameters: dict, layout: str = "file"):
+        from rclpy.qos import QoSProfile
+
+        from .recording import McapRecorder
+
+        self.mcap = McapRecorder(path, layout=layout)
+        self.path = str(path)
+        self.mcap.add_metadata(METADATA, {k: repr(v) for k, v in parameters.items()})
+        self._default_qos = QoSProfile(depth=10)
+        for topic, type_name in ((STEP_POSE, "geometry_msgs/msg/PoseStamped"), (STEP_WRENCH, "geometry_msgs/msg/WrenchStamped"),
+                                 (STEP_CUT, "geometry_msgs/msg/PolygonStamped")):
+            self.mcap.add_topic(topic, type_name, self._default_qos)
+        self.error = None
+
+    def add_topic(self, topic: str, type_name: str, qos) -> None:
+        self.mcap.add_topic(topic, type_name, qos)
+
+    def write(self, topic: str, data, now_ns: int | None = None) -> None:
+        """Record bytes (or a message object, serialized here) on `topic` at `now_ns` (wall clock)."""
+        if self.error is not None:
+            return
+        if not isinstance(data, (bytes, bytearray)):
+            from rclpy.serialization import serialize_message
+
+            data = serialize_message(data)
+        from .recording import RecordingError
+
+        try:
+            self.mcap.write(topic, bytes(data), time.time_ns() if now_ns is None else now_ns)
+        except RecordingError as e:  # e.g. disk full: stop recording, not the node
+            self.error = str(e)
+
+    def write_step(self, sim, report) -> None:
+        """The step records of one `Simulation.step` (see the module docstring)."""
+        stamp = report.time
+        now = time.time_ns()
+        p, q = sim.step_pose
+        for polyline, _, _ in sim.applied_cuts:
+            self.write(STEP_CUT, adapt.polygon_stamped_msg(polyline, stamp, "world"), now)
+        self.write(STEP_POSE, adapt.pose_stamped_msg(p, q, stamp, "world"), now)
+        force, torque = sim.local_model.force, sim.local_model.torque
+        self.write(STEP_WRENCH, adapt.wrench_stamped_msg(force, torque, stamp, "world"), now)
+
+    def close(self) -> None:
+        self.mcap.close()
+
+
+def session_parameters(path) -> dict:
+    """The node parameters a session was recorded with."""
+    import ast
+
+    from .recording import read_metadata
+
+    raw = read_metadata(path).get(METADATA)
+    if raw is None:
+        raise ValueError(f"{path}: no '{METADATA}' metadata record: not a gfem session")
+    return {k: ast.literal_eval(v) for k, v in raw.items()}
+
+
+def replay(path, device: str = "cpu", progress: bool = True) -> dict:
+    """Re-run a recorded session from its step inputs and compare with what was recorded.
+
+    Returns the max deviation of the step wrench [N] (absolute and relative to the largest
+    recorded force), of the surface vertices [m] (every recorded `surface_points` frame, matched to
+    the step that preceded it in the file) and whether each recorded topology was reproduced.
+    """
+    import gfem_sim
+    from gfem_sim.simulation import Simulation, device_tool
+    from rclpy.serialization import deserialize_message
+    from geometry_msgs.msg import PolygonStamped, PoseStamped, WrenchStamped
+
+    from .recording import read_messages, summary
+
+    p = session_parameters(path)
+    dev = gfem_sim.init(device)
+    resolution = int(p["resolution"]) if str(p["resolution"]).isdigit() else str(p["resolution"])
+    scene = gfem_sim.load_scene(p["scene"], resolution=resolution)
+    sim = Simulation(scene, dev, tool=device_tool(scene, p["tool_shape"], p["tool_radius"], p["contact_smoothing"]),
+                     solver_overrides={"grid": p["grid"] or None, "newton_iterations": p["newton_iterations"]},
+                     cut_direction=p["cut_direction"], cut_depth=p["cut_depth"], stiffness_every=p["stiffness_every"],
+                     dt=1.0 / p["rate_hz"])
+    total = summary(path)["message_count"]
+    wrench_dev, force_max, vertex_dev, frames, steps, topologies, topology_ok = 0.0, 0.0, 0.0, 0, 0, 0, True
+    pending_cuts = []
+    last_report = time.monotonic()
+    for i, (topic, _, _, data) in enumerate(read_messages(path)):
+        if topic == STEP_CUT:
+            pending_cuts.append(adapt.polyline_from_msg(deserialize_message(data, PolygonStamped))[0])
+        elif topic == STEP_POSE:
+            position, quaternion, _, _ = adapt.pose_from_msg(deserialize_message(data, PoseStamped))
+            for polyline in pending_cuts:
+                sim.cut(polyline)
+            pending_cuts = []
+            sim.set_tool_pose(position, quaternion)
+            sim.step()
+            steps += 1
+        elif topic == STEP_WRENCH:
+            force, _, _, _ = adapt.wrench_from_msg(deserialize_message(data, WrenchStamped))
+            wrench_dev = max(wrench_dev, float(np.linalg.norm(sim.local_model.force - force)))
+            force_max = max(force_max, float(np.linalg.norm(force)))
+        elif topic.endswith("surface_points") and steps > 0:
+            recorded = adapt.pointcloud2_points(data)
+            ours = sim.surface()[0].astype(np.float32).astype(np.float64)  # as published: float32
+            if ours.shape == recorded.shape:
+                vertex_dev = max(vertex_dev, float(np.abs(ours - recorded).max()))
+                frames += 1
+            else:
+                topology_ok = False
+        elif topic.endswith("surface_mesh") and steps > 0:
+            _, F = adapt.mesh_from_cdr(data)
+            topologies += 1
+            topology_ok &= bool(np.array_equal(F, sim.visual.triangles))
+        if progress and time.monotonic() - last_report > 2.0:
+            print(f"[replay] {i + 1}/{total} messages, {steps} steps", file=sys.stderr, flush=True)
+            last_report = time.monotonic()
+    return {
+        "session": str(path), "device": str(dev), "steps": steps, "surface_frames": frames, "topologies": topologies,
+        "wrench_max_deviation_n": wrench_dev, "wrench_max_n": force_max,
+        "wrench_max_relative_deviation": wrench_dev / force_max if force_max > 0 else 0.0,
+        "surface_max_deviation_m": vertex_dev, "topology_reproduced": topology_ok,
+    }

@@ -1,0 +1,167 @@
+"""Sessions end to end: the node records what it publishes, a killed node leaves a readable file,
+the shipped bags replay to what they recorded, Rerun gets every frame, and a bag drives a node."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gfem_ros.recording import read_messages, summary
+from test_node import SCENE, Device, Spinner, wait_for
+
+BAGS = sorted(Path(__file__).resolve().parents[1].joinpath("bags").glob("*.mcap"))
+
+
+@pytest.fixture
+def ros_env(monkeypatch):
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(1 + (os.getpid() + 50) % 100))  # not test_node's
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("AMENT_PREFIX_PATH", sys.prefix)
+    return dict(os.environ)
+
+
+@pytest.fixture
+def ros(ros_env):
+    import rclpy
+
+    rclpy.init()
+    yield rclpy
+    rclpy.try_shutdown()
+
+
+def _node(ros, **params):
+    from rclpy.parameter import Parameter
+
+    from gfem_ros.node import GfemNode
+
+    values = {k: (float(v) if k == "rate_hz" else v) for k, v in (s.split(":=") for s in SCENE)}
+    values.update(params)
+    node = GfemNode(parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
+    node.start()
+    return node, Spinner(node)
+
+
+def test_node_records_what_it_publishes(ros, tmp_path):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    path = tmp_path / "session.mcap"
+    node, spinner = _node(ros, record=str(path))
+    dev = Device(ros, depth=0.002)
+    try:
+        wait_for(lambda: len(dev.points) > 5 and len(dev.wrenches) > 500, 60, "points and wrenches")
+    finally:
+        dev.close()
+        spinner.shutdown()
+        node.destroy_node()  # closes the recording
+    info = summary(path)
+    assert not info["truncated"] and info["profile"] == "ros2"
+    with open(path, "rb") as fh:  # mcap's own reader, and mcap_ros2 decoding from the stored schemas
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == "ros2"
+        decoded = {}
+        for schema, channel, message, ros_msg in reader.iter_decoded_messages():
+            assert schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
+            assert "offered_qos_profiles" in channel.metadata
+            decoded.setdefault(channel.topic, []).append((message.data, ros_msg))
+    for topic in ("/tool/measured_cp", "/tool/contact_wrench", "/surface_mesh", "/surface_points", "/diagnostics",
+                  "/gfem/step/tool_pose", "/gfem/step/wrench"):
+        assert decoded.get(topic), f"{topic} not recorded"
+    # Received bytes are the recorded bytes (our CDR has zeroed padding, so exact equality holds).
+    recorded_points = {data for data, _ in decoded["/surface_points"]}
+    assert all(bytes(p) in recorded_points for p in dev.points)
+    assert bytes(dev.meshes[-1]) in {data for data, _ in decoded["/surface_mesh"]}
+    # The wrench messages the device got are among the recorded ones (decoded independently).
+    recorded = {(m.header.stamp.sec, m.header.stamp.nanosec, m.wrench.force.z) for _, m in decoded["/tool/contact_wrench"]}
+    got = [(m.header.stamp.sec, m.header.stamp.nanosec, m.wrench.force.z) for _, m in dev.wrenches]
+    assert sum(g in recorded for g in got) == len(got)
+
+
+def _recording_node(ros_env, path):
+    return subprocess.Popen([sys.executable, "-m", "gfem_ros.node", "--ros-args", *sum((["-p", s] for s in SCENE), []),
+                             "-p", f"record:={path}"], env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT])
+def test_a_stopped_node_leaves_a_readable_session(ros_env, tmp_path, sig):
+    path = tmp_path / "session.mcap"
+    node = _recording_node(ros_env, path)
+    try:
+        wait_for(lambda: path.exists() and summary(path)["message_count"] > 20, 120, "a recording with messages")
+        time.sleep(2.5)  # past a few 1 s chunk flushes
+    finally:
+        node.send_signal(sig)
+        node.wait(timeout=30)
+    info = summary(path)
+    messages = list(read_messages(path))
+    assert messages and len(messages) == info["message_count"]
+    topics = {m[0] for m in messages}
+    assert {"/diagnostics", "/surface_points", "/gfem/step/wrench"} <= topics
+    if sig == signal.SIGKILL:
+        assert info["truncated"], "no footer after SIGKILL: read up to the last chunk"
+    else:
+        assert not info["truncated"], f"{sig.name} finishes the file (summary and footer)"
+
+
+@pytest.mark.parametrize("bag", BAGS, ids=[b.stem for b in BAGS])
+def test_shipped_bag_replays_to_its_recording(bag):
+    from gfem_ros.session import replay
+
+    result = replay(bag, progress=False)
+    assert result["steps"] > 20 and result["surface_frames"] > 20
+    # Same kernels, same inputs, same order on a CPU: the replay is deterministic. 1e-6 leaves
+    # room for another CPU's instruction set (fused multiply-adds) without hiding a real change.
+    assert result["wrench_max_relative_deviation"] <= 1e-6, result
+    assert result["surface_max_deviation_m"] <= 1e-6, result
+    assert result["topology_reproduced"], result
+
+
+def test_shipped_bags_hold_their_motions():
+    counts = {b.stem: summary(b)["topics"] for b in BAGS}
+    assert set(counts) == {"palpate", "cut", "tear"}
+    assert counts["cut"]["/gfem/step/cut"]["count"] >= 1 and counts["cut"]["/cut_line"]["count"] >= 1
+    for name, topics in counts.items():
+        assert topics["/tool/measured_cp"]["count"] > 1000, name  # a 1 kHz device stream
+        assert topics["/surface_mesh"]["count"] >= 1
+    assert counts["tear"]["/surface_mesh"]["count"] > 2, "the tear changes the topology"
+
+
+def test_shipped_bag_in_rerun_has_mesh_tool_and_wrench_for_every_frame(tmp_path):
+    from gfem_ros.viewer import to_rerun
+    from test_viewer import read_rrd
+
+    bag = next(b for b in BAGS if b.stem == "palpate")
+    rrd = tmp_path / "palpate.rrd"
+    to_rerun(bag, rrd_path=rrd, progress=False)
+    data = read_rrd(rrd)
+    frames = [t for topic, _, t, _ in read_messages(bag) if topic == "/surface_points"]
+    surface = data["/world/surface"]
+    vertex_frames = [t for t, p in zip(surface["t"], surface["Mesh3D:vertex_positions"]) if p is not None]
+    assert set(frames) <= set(vertex_frames)  # every points frame (and the mesh's own vertices)
+    tool, arrows = data["/world/tool"]["t"], data["/world/tool/wrench"]["t"]
+    gap = 0.2e9  # the node's points are 30 Hz; its tool pose and wrench are logged at least that often
+    # While the device streams (the node starts before it and goes on after it stops):
+    for t in (t for t in frames if min(tool) < t < max(tool)):
+        assert any(t - gap < s <= t for s in tool) and any(t - gap < s <= t for s in arrows)
+
+
+def test_a_bag_drives_a_live_node(ros, ros_env):
+    """`gfem play`: the cut bag's device stream and cut line, into a fresh node."""
+    node, spinner = _node(ros, mesh_publish_hz=0.0, marker_hz=0.0)
+    try:
+        bag = next(b for b in BAGS if b.stem == "cut")
+        player = subprocess.run([sys.executable, "-m", "gfem_sim.cli", "play", str(bag), "--rate", "2.0"],
+                                env=ros_env, capture_output=True, text=True, timeout=120)
+        assert player.returncode == 0, player.stderr
+        wait_for(lambda: node.stats["cuts_received"] >= 1, 10, "the bag's cut line")
+        assert node.stats["poses_received"] > 100
+        wait_for(lambda: node.sim.state.damaged_edge_count > 0, 10, "the cut applied")
+    finally:
+        spinner.shutdown()
+        node.destroy_node()
+    assert np.isfinite(node.sim.positions()).all()
