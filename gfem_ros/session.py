@@ -26,6 +26,7 @@ STEP_POSE = "/gfem/step/tool_pose"
 STEP_WRENCH = "/gfem/step/wrench"
 STEP_CUT = "/gfem/step/cut"
 METADATA = "gfem"
+RUN_METADATA = "gfem_run"
 
 
 def _ns(t: float) -> int:
@@ -82,6 +83,99 @@ class SessionRecorder:
         self.mcap.close()
 
 
+class RunRecorder:
+    """`gfem run --record`: a headless run as a session. Log time = start time + simulation time;
+    the surface every step, the first tool's pose and force (world frame) on the step topics,
+    and a metadata record "gfem_run" with the run's arguments (for `replay`)."""
+
+    def __init__(self, path, run_args: dict, scene, model):
+        from rclpy.qos import QoSProfile
+
+        from gfem_sim.visual import build_visual_surface
+
+        from .node import MESH_QOS
+        from .recording import McapRecorder
+
+        self.mcap = McapRecorder(path)
+        self.mcap.add_metadata(RUN_METADATA, {k: repr(v) for k, v in run_args.items()})
+        self.mcap.add_topic("/surface_mesh", "shape_msgs/msg/Mesh", MESH_QOS)
+        for topic, type_name in (("/surface_points", "sensor_msgs/msg/PointCloud2"), (STEP_POSE, "geometry_msgs/msg/PoseStamped"),
+                                 (STEP_WRENCH, "geometry_msgs/msg/WrenchStamped")):
+            self.mcap.add_topic(topic, type_name, QoSProfile(depth=10))
+        self.mesh = scene.mesh
+        self.visual = build_visual_surface(scene.mesh)
+        self._damaged = 0
+        self.t0 = time.time_ns()
+        self.mcap.write("/surface_mesh", adapt.mesh_cdr(self.visual.vertices(scene.mesh.vertices), self.visual.triangles), self.t0)
+
+    def write_step(self, sim, state, control, t: float) -> None:
+        from gfem_sim.visual import build_visual_surface
+
+        now = self.t0 + _ns(t)
+        damage = state.damage.numpy()
+        positions = state.positions.numpy()
+        if np.count_nonzero(damage) != self._damaged:
+            self._damaged = int(np.count_nonzero(damage))
+            self.visual = build_visual_surface(self.mesh, damage != 0, state.cut_parameter.numpy())
+            self.mcap.write("/surface_mesh", adapt.mesh_cdr(self.visual.vertices(positions), self.visual.triangles), now)
+        self.mcap.write("/surface_points", adapt.pointcloud2_cdr(self.visual.vertices(positions), t, "world"), now)
+        if control.tool_count:
+            tool = control.tools[0]
+            force, torque, _ = sim.contact_wrench(state, control)
+            self.mcap.write(STEP_POSE, _cdr(adapt.pose_stamped_msg(tool.position, tool.orientation, t, "world")), now)
+            self.mcap.write(STEP_WRENCH, _cdr(adapt.wrench_stamped_msg(force[0], torque[0], t, "world")), now)
+
+    def close(self) -> None:
+        self.mcap.close()
+
+
+def _cdr(msg) -> bytes:
+    from rclpy.serialization import serialize_message
+
+    return serialize_message(msg)
+
+
+def _replay_run(path, args: dict, device: str) -> dict:
+    """Re-run `gfem run` with the recorded arguments and compare the two recordings in order."""
+    import tempfile
+    from pathlib import Path
+
+    from gfem_sim.cli import run_scene
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.serialization import deserialize_message
+
+    from .recording import read_messages
+
+    args = dict(args, device=device)
+    with tempfile.TemporaryDirectory() as tmp:
+        again = Path(tmp) / "again.mcap"
+        run_scene(**args, progress=False, record=again)
+
+        def streams(p):
+            out = {"wrench": [], "points": [], "mesh": []}
+            for topic, _, _, data in read_messages(p):
+                if topic == STEP_WRENCH:
+                    out["wrench"].append(adapt.wrench_from_msg(deserialize_message(data, WrenchStamped))[0])
+                elif topic == "/surface_points":
+                    out["points"].append(adapt.pointcloud2_points(data))
+                elif topic == "/surface_mesh":
+                    out["mesh"].append(adapt.mesh_from_cdr(data)[1])
+            return out
+
+        a, b = streams(path), streams(again)
+    force_max = max((float(np.linalg.norm(f)) for f in a["wrench"]), default=0.0)
+    wrench_dev = max((float(np.linalg.norm(f - g)) for f, g in zip(a["wrench"], b["wrench"])), default=0.0)
+    same_shape = len(a["points"]) == len(b["points"]) and all(p.shape == q.shape for p, q in zip(a["points"], b["points"]))
+    vertex_dev = max((float(np.abs(p - q).max()) for p, q in zip(a["points"], b["points"]) if p.shape == q.shape and p.size), default=0.0)
+    topology_ok = same_shape and len(a["mesh"]) == len(b["mesh"]) and all(np.array_equal(F, G) for F, G in zip(a["mesh"], b["mesh"]))
+    return {
+        "session": str(path), "kind": "gfem run", "device": device, "steps": len(a["points"]), "surface_frames": len(a["points"]),
+        "topologies": len(a["mesh"]), "wrench_max_deviation_n": wrench_dev, "wrench_max_n": force_max,
+        "wrench_max_relative_deviation": wrench_dev / force_max if force_max > 0 else 0.0,
+        "surface_max_deviation_m": vertex_dev, "topology_reproduced": bool(topology_ok),
+    }
+
+
 def session_parameters(path) -> dict:
     """The node parameters a session was recorded with."""
     import ast
@@ -106,8 +200,13 @@ def replay(path, device: str = "cpu", progress: bool = True) -> dict:
     from rclpy.serialization import deserialize_message
     from geometry_msgs.msg import PolygonStamped, PoseStamped, WrenchStamped
 
-    from .recording import read_messages, summary
+    import ast
 
+    from .recording import read_messages, read_metadata, summary
+
+    run = read_metadata(path).get(RUN_METADATA)
+    if run is not None:
+        return _replay_run(path, {k: ast.literal_eval(v) for k, v in run.items()}, device)
     p = session_parameters(path)
     dev = gfem_sim.init(device)
     resolution = int(p["resolution"]) if str(p["resolution"]).isdigit() else str(p["resolution"])

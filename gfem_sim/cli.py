@@ -54,7 +54,7 @@ def hertz_force(scene, radius: float, depth: float) -> float:
 
 def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, preset=None,
               resolution=None, static=False, dt=None, progress=True, csv_path=None,
-              tool=None, tool_radius=0.005, indent=None, export_surface=None, export_tets=None) -> dict:
+              tool=None, tool_radius=0.005, indent=None, export_surface=None, export_tets=None, record=None) -> dict:
     """Simulate a scene headless and return the summary `gfem run --json` prints.
 
     csv_path: also write one row per step (time, damaged edges, probes, tool forces) there.
@@ -63,7 +63,10 @@ def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, pr
     for a sphere, hertz_force_n), or descending steadily to that depth over the steps.
     export_surface, export_tets: write the final watertight visual surface (.obj/.ply/.stl, via
     trimesh) and the deformed tet mesh with its damage (.vtu/.msh/..., via meshio).
+    record: write the run to this MCAP session (surface every step, tool pose and force; see
+    gfem_ros/session.py): `gfem view` shows it, `gfem replay` re-runs and compares it.
     """
+    run_args = {k: v for k, v in locals().items() if k not in ("progress", "csv_path", "export_surface", "export_tets", "record")}
     import warp as wp
 
     from .device import init, prepare_kernels
@@ -112,6 +115,11 @@ def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, pr
     else:
         last_report = time.perf_counter()
         rows = []
+        recorder = None
+        if record:
+            from gfem_ros.session import RunRecorder  # ROS message definitions, no middleware
+
+            recorder = RunRecorder(record, run_args, scene, model)
         for k in range(steps):
             if indenter is not None:
                 from dataclasses import replace as _replace
@@ -126,12 +134,17 @@ def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, pr
             wp.synchronize_device(dev)
             step_ms.append(1e3 * (time.perf_counter() - t0))
             state_0, state_1 = state_1, state_0
+            if recorder is not None:
+                recorder.write_step(sim, state_0, control, (k + 1) * dt)
             if csv_path:
                 rows.append(_csv_row(scene, sim, state_0, control, (k + 1) * dt))
             if progress and time.perf_counter() - last_report > 2.0:
                 _progress(f"step {k + 1}/{steps}, median {np.median(step_ms):.2f} ms/step")
                 last_report = time.perf_counter()
         result.update(static=False, steps=steps)
+        if recorder is not None:
+            recorder.close()
+            result["record"] = str(record)
         if csv_path:
             _write_csv(csv_path, rows)
             result["csv"] = str(csv_path)
@@ -226,6 +239,7 @@ def _add_run(sub):
     p.add_argument("--indent", type=float, help="indentation depth [m] of --tool")
     p.add_argument("--export-surface", help="write the final visual surface (.obj, .ply, .stl)")
     p.add_argument("--export-tets", help="write the final tet mesh with damage (.vtu, .msh, ...)")
+    p.add_argument("--record", help="record the run to this MCAP session (gfem view / gfem replay it)")
 
 
 def _cmd_run(args) -> int:
@@ -237,7 +251,7 @@ def _cmd_run(args) -> int:
         result = run_scene(args.scene, steps=args.steps, device=args.device, solver=args.solver, grid=args.grid,
                            preset=args.preset, resolution=resolution, static=args.static, dt=args.dt, csv_path=args.csv,
                            tool=args.tool, tool_radius=args.tool_radius, indent=args.indent,
-                           export_surface=args.export_surface, export_tets=args.export_tets)
+                           export_surface=args.export_surface, export_tets=args.export_tets, record=args.record)
     if args.json:
         print(json.dumps(_jsonable(result)))
     else:
@@ -252,13 +266,20 @@ def _jsonable(d: dict) -> dict:
 def _cmd_demo(args) -> int:
     from gfem_ros.demo import print_summary, run_demo  # ROS only for this command
 
-    result = run_demo(args.duration, args.motion, args.scene, args.resolution, args.device, args.rate, args.record)
+    record = None if args.no_record else (args.record or time.strftime("sessions/demo-%Y%m%d-%H%M%S.mcap"))
+    if record:
+        from pathlib import Path
+
+        Path(record).parent.mkdir(parents=True, exist_ok=True)
+    result = run_demo(args.duration, args.motion, args.scene, args.resolution, args.device, args.rate, record)
     if args.json:
         print(json.dumps(result))
     else:
         print_summary(result)
-        if args.record:
-            print(f"  recorded     {args.record}: open it with `gfem view {args.record}` (Rerun) or replay it with `gfem replay {args.record}`")
+        if record:
+            print(f"  recorded     {record}")
+            print(f"  open it in Rerun:  .venv/bin/gfem view {record}     (or --save out.rrd, then: .venv/bin/rerun out.rrd)")
+            print(f"  replay it:         .venv/bin/gfem replay {record}")
     return 0
 
 
@@ -308,7 +329,8 @@ def main(argv=None) -> int:
     d.add_argument("--device", default="cpu")
     d.add_argument("--rate", type=float, default=50.0, help="simulation rate [Hz] (default 50)")
     d.add_argument("--json", action="store_true", help="print the measurements as one JSON object")
-    d.add_argument("--record", help="record the session to this MCAP file (view it: gfem view FILE)")
+    d.add_argument("--record", help="record the session to this MCAP file (default: sessions/demo-<time>.mcap)")
+    d.add_argument("--no-record", action="store_true", help="do not record the session")
     r = sub.add_parser("replay", help="re-simulate a recorded session and compare with the recording")
     r.add_argument("session", help="session .mcap (or rosbag2 folder)")
     r.add_argument("--device", default="cpu")

@@ -165,3 +165,21 @@ def test_a_bag_drives_a_live_node(ros, ros_env):
         spinner.shutdown()
         node.destroy_node()
     assert np.isfinite(node.sim.positions()).all()
+
+
+def test_gfem_run_record_is_viewable_and_replays(tmp_path):
+    """`gfem run --record`: the headless run as a session; replay re-runs it and compares."""
+    from gfem_ros.session import replay
+    from gfem_ros.viewer import to_rerun
+    from gfem_sim.cli import run_scene
+    from test_viewer import read_rrd
+
+    path = tmp_path / "run.mcap"
+    result = run_scene("block", steps=8, resolution=1000, device="cpu", tool="sphere", indent=0.001, progress=False, record=path)
+    assert result["record"] == str(path) and not summary(path)["truncated"]
+    again = replay(path, progress=False)
+    assert again["steps"] == 8 and again["wrench_max_n"] > 0.0
+    assert again["wrench_max_relative_deviation"] <= 1e-6 and again["surface_max_deviation_m"] <= 1e-6 and again["topology_reproduced"]
+    to_rerun(path, rrd_path=tmp_path / "run.rrd", progress=False)
+    data = read_rrd(tmp_path / "run.rrd")
+    assert sum(p is not None for p in data["/world/surface"]["Mesh3D:vertex_positions"]) >= 8
