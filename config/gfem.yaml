@@ -22,4 +22,6 @@ gfem:
     pose_offset: [0.0, 0.0, 0.0]
     cut_direction: [0.0, 0.0, -1.0]
     cut_depth: 0.02
+    record: ''  # read-only
+    record_layout: file  # read-only
     stiffness_every: 1

@@ -14,7 +14,7 @@ entry 3c + r is T[r, c].
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.linalg
@@ -297,6 +297,39 @@ class GalerkinMultigrid:
         """Improve x (initial guess, usually zero) towards A^-1 b with `options.cycles` V-cycles."""
         for _ in range(self.options.cycles):
             self._cycle_fine(A, b, x)
+
+    def precondition(self, A, r, z, sweeps: int = 2, coarse_iterations: int | None = None, smoother=None) -> None:
+        """z = B r: one symmetric V-cycle from z = 0, for use as a CG preconditioner.
+
+        `sweeps` fine smoothing sweeps before restriction and as many after prolongation,
+        whatever `options.pre_sweeps` / `post_sweeps` say (the paper's cycle pre-smooths only,
+        which is not symmetric); the intermediate coarse levels smooth symmetrically already.
+        `smoother`: a fine smoother to use instead of this cycle's own (`smoothers.py`; the
+        caller prepares it for A). Every smoother here is symmetric as a pre/post pair (l1 or
+        damped Jacobi, symmetric Gauss-Seidel, a Chebyshev polynomial), so B is symmetric
+        positive definite up to the coarsest solve. That is a fixed number of CG iterations
+        (`coarse_iterations`, default `options.coarse_iterations`), a slightly non-linear map of
+        r: use a flexible outer CG (`linear_solvers.FlexibleCG`). With the "cholesky" coarse
+        solver B is linear. Call `prepare(A)` first; device-only with the "cg" coarse solver.
+        """
+        if sweeps < 1:
+            raise SolverError(f"preconditioner sweeps is {sweeps}; it must be >= 1")
+        options, cg, fine_smoother = self.options, getattr(self, "_cg", None), self.fine_smoother
+        self.options = replace(options, pre_sweeps=sweeps, post_sweeps=sweeps, cycles=1)
+        if smoother is not None:
+            self.fine_smoother = smoother
+        if cg is not None and coarse_iterations is not None and coarse_iterations != cg.iterations:
+            cache = self.__dict__.setdefault("_preconditioner_cg", {})
+            if coarse_iterations not in cache:
+                cache[coarse_iterations] = linalg.FixedIterationCG(self.levels[-1].count, vec12d, self.device, coarse_iterations)
+            self._cg = cache[coarse_iterations]
+        try:
+            z.zero_()
+            self._cycle_fine(A, r, z)
+        finally:
+            self.options, self.fine_smoother = options, fine_smoother
+            if cg is not None:
+                self._cg = cg
 
     def _cycle_fine(self, A, b, x):
         opt = self.options

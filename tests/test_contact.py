@@ -144,11 +144,14 @@ def test_local_model_predicts_the_next_step(block):
     for _ in range(60):  # settle
         solver.step(a, b, control, dt)
         a, b = b, a
-    local = solver.contact_stiffness(a, control, dt)
-    # The multigrid solver (the node's) gets the same stiffness (its default method factorises A);
-    # refining with its own cycle converges slowly on the stiff contact rows (measured 20 % after 32).
+    local = solver.contact_stiffness(a, control, dt)  # SolverDirect's default: "direct"
+    assert solver.contact_stiffness_info["method"] == "direct"
+    # The multigrid solver (the node's) factorising A gets the same stiffness; its default, pcg,
+    # agrees to its tolerance (see the pcg tests below); refining with its own cycle converges
+    # slowly on the stiff contact rows (measured 20 % after 32).
     mg = SolverGalerkinMG(model, grid="50/all")
-    assert np.allclose(mg.contact_stiffness(a, control, dt).stiffness, local.stiffness, rtol=1e-6, atol=1e-9)
+    assert np.allclose(mg.contact_stiffness(a, control, dt, method="direct").stiffness, local.stiffness, rtol=1e-6, atol=1e-9)
+    assert np.linalg.norm(mg.contact_stiffness(a, control, dt).stiffness - local.stiffness) < 0.01 * np.linalg.norm(local.stiffness)
     refined = mg.contact_stiffness(a, control, dt, method="refine", refinements=32).stiffness
     assert np.linalg.norm(refined - local.stiffness, 2) < 0.3 * np.linalg.norm(local.stiffness, 2)
     for dp in (np.array([0.0, 0.0, -1e-4]), np.array([1e-4, 0.0, 0.0]), np.array([0.0, 0.0, 1e-4])):
@@ -161,6 +164,115 @@ def test_local_model_predicts_the_next_step(block):
         # (sideways moves change the force little: a relative test on them would measure noise).
         assert np.linalg.norm(predicted - full) < 0.1 * np.linalg.norm(local.stiffness, 2) * np.linalg.norm(dp), (dp, predicted, full, local.force)
     assert np.allclose(local.stiffness, local.stiffness.T, rtol=0.05, atol=0.02 * np.abs(local.stiffness).max())
+
+
+def _pressed(block, depth=0.0015, steps=30):
+    """The multigrid solver after `steps` steps with a 1 cm sphere `depth` into the block."""
+    scene, model = block
+    solver = SolverGalerkinMG(model, grid="50/all")
+    tool = indentation_tool(scene, "sphere", 0.01, depth)
+    a, b, control = State(model), State(model), Control(model)
+    control.set_tools([tool])
+    for _ in range(steps):
+        solver.step(a, b, control, scene.dt)
+        a, b = b, a
+    return solver, a, b, control, tool, scene.dt
+
+
+def _relative_error(K, reference):
+    return np.linalg.norm(K - reference) / np.linalg.norm(reference)
+
+
+def test_pcg_local_model_matches_direct(block):
+    """The default method (multigrid-preconditioned flexible CG, to a relative residual of 1e-2
+    and an estimated stiffness error of 1e-3) against the sparse LU, cold started: measured
+    9e-5 (Frobenius, relative) in 4 to 8 iterations per solve at 5k tets; asserted 1 % (the
+    haptic target is 5 %). The same from a solver without its own multigrid (SolverDirect,
+    method="pcg": it builds a hierarchy)."""
+    solver, a, _, control, _, dt = _pressed(block)
+    direct = solver.contact_stiffness(a, control, dt, method="direct")
+    pcg = solver.contact_stiffness(a, control, dt, warm_start=False)
+    info = solver.contact_stiffness_info
+    assert info["method"] == "pcg" and info["converged"] and not info["warm_start"], info
+    assert info["active_nodes"] > 0 and all(0 < k < solver.contact_max_iterations for k in info["iterations"]), info
+    assert all(r <= solver.contact_tol for r in info["residuals"]), info
+    assert info["stiffness_error_estimate"] <= 3 * solver.contact_stiffness_tol, info  # the sum of three solves' bounds
+    assert _relative_error(pcg.stiffness, direct.stiffness) < 0.01, (pcg.stiffness, direct.stiffness)
+    assert np.allclose(pcg.force, direct.force) and np.allclose(pcg.torque, direct.torque)
+    # A sphere's contact forces pass through its centre: no torque response, and no torque solves.
+    assert np.abs(pcg.torque_stiffness).max() < 1e-9 * np.abs(direct.stiffness).max() * 0.01 and info["torque_iterations"] == []
+    other = SolverDirect(block[1]).contact_stiffness(a, control, dt, method="pcg").stiffness
+    assert _relative_error(other, direct.stiffness) < 0.01
+
+
+def test_pcg_torque_stiffness_of_an_off_centre_capsule(block):
+    """A capsule's contact forces do not pass through its origin: Kt != 0, and pcg gets it from
+    three adjoint solves (measured: K 1e-4, Kt 1e-3 against direct; Kt from the force solves
+    alone, without the adjoint correction, was 4 % off)."""
+    scene, model = block
+    solver = SolverGalerkinMG(model, grid="50/all")
+    tool = indentation_tool(scene, "capsule", 0.004, 0.001)
+    tool = replace(tool, position=tool.position + np.array([0.004, 0.002, 0.0]))
+    a, b, control = State(model), State(model), Control(model)
+    control.set_tools([tool])
+    for _ in range(30):
+        solver.step(a, b, control, scene.dt)
+        a, b = b, a
+    direct = solver.contact_stiffness(a, control, scene.dt, method="direct")
+    pcg = solver.contact_stiffness(a, control, scene.dt, warm_start=False)
+    info = solver.contact_stiffness_info
+    assert info["converged"] and len(info["torque_iterations"]) == 3 and min(info["torque_iterations"]) > 0, info
+    assert np.linalg.norm(direct.torque_stiffness) > 1e-3 * np.linalg.norm(direct.stiffness) * tool.radius
+    assert _relative_error(pcg.stiffness, direct.stiffness) < 0.01
+    assert _relative_error(pcg.torque_stiffness, direct.torque_stiffness) < 0.01
+
+
+def test_pcg_warm_start_needs_fewer_iterations(block):
+    """A step later, with the tool 0.02 mm deeper, the solves started from the previous call's
+    solutions converge in fewer iterations than from zero (measured 2, 2, 2 against 5, 4, 8),
+    to the same accuracy."""
+    solver, a, b, control, tool, dt = _pressed(block)
+    solver.contact_stiffness(a, control, dt)
+    moved = Control(block[1])
+    moved.set_tools([replace(tool, position=tool.position - np.array([0.0, 0.0, 2e-5]))])
+    solver.step(a, b, moved, dt)
+    warm = solver.contact_stiffness(b, moved, dt)
+    warm_info = solver.contact_stiffness_info
+    cold = solver.contact_stiffness(b, moved, dt, warm_start=False)
+    cold_info = solver.contact_stiffness_info
+    direct = solver.contact_stiffness(b, moved, dt, method="direct")
+    assert warm_info["warm_start"] and not cold_info["warm_start"]
+    assert warm_info["converged"] and cold_info["converged"]
+    assert sum(warm_info["iterations"]) < sum(cold_info["iterations"]), (warm_info, cold_info)
+    assert _relative_error(warm.stiffness, direct.stiffness) < 0.01
+    assert _relative_error(cold.stiffness, direct.stiffness) < 0.01
+
+
+def test_pcg_reports_when_it_stops_at_the_cap(block, caplog):
+    """At the iteration cap the model is still returned (finite, but here 50 % off) and the
+    info says it did not converge (residuals and the error estimate above their tolerances),
+    and the log warns; the next call converges again."""
+    solver, a, _, control, _, dt = _pressed(block)
+    with caplog.at_level("WARNING", logger="gfem"):
+        capped = solver.contact_stiffness(a, control, dt, warm_start=False, max_iterations=1)
+    info = solver.contact_stiffness_info
+    assert not info["converged"] and info["iterations"] == [1, 1, 1], info
+    assert any(r > solver.contact_tol for r in info["residuals"])
+    assert info["stiffness_error_estimate"] > solver.contact_stiffness_tol
+    assert np.all(np.isfinite(capped.stiffness)) and "did not meet its tolerances" in caplog.text
+    solver.contact_stiffness(a, control, dt)
+    assert solver.contact_stiffness_info["converged"]
+
+
+def test_local_model_without_contact_solves_nothing(block, monkeypatch):
+    scene, model = block
+    solver = SolverGalerkinMG(model, grid="50/all")
+    state, control = State(model), Control(model)
+    control.set_tools([indentation_tool(scene, "sphere", 0.01, -0.001)])  # 1 mm above the surface
+    monkeypatch.setattr(solver, "_assemble", lambda *args, **kwargs: pytest.fail("assembled without contact"))
+    local = solver.contact_stiffness(state, control, scene.dt)
+    assert np.all(local.stiffness == 0.0) and np.all(local.torque_stiffness == 0.0) and np.all(local.force == 0.0)
+    assert solver.contact_stiffness_info["active_nodes"] == 0 and solver.contact_stiffness_info["iterations"] == [0, 0, 0]
 
 
 def _contact_model(x0, K=-100.0):
