@@ -1,31 +1,24 @@
 #!/usr/bin/env bash
-# Everything the H100 run needs, in one command (see README "GPU benchmarks").
-# Run on the GPU machine after `source .gpu/3/activate.sh`; results land in $OUT.
+# Everything one GPU run needs, in one command (see README "Benchmarks").
+# Run on the GPU machine after `source .gpu/N/activate.sh`; results land in $OUT.
 set -u
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-out}
 mkdir -p "$OUT"
 step() { echo "=== $*" | tee -a "$OUT/log.txt"; }
+quiet() { grep -v "^Module" | tee -a "$OUT/log.txt"; }
 
 step "device"
 nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.max.sm --format=csv | tee "$OUT/gpu.txt"
 
-step "correctness: CUDA-graph step equals the CPU step"
-python3 -m pytest -q -x -p no:cacheprovider tests/test_solver.py -k cuda 2>&1 | tail -5 | tee -a "$OUT/log.txt"
+step "where a step's time goes: phases and kernels (hanging_sphere)"
+timeout 240 python3 -m benchmarks.profile_step --device cuda --resolutions "${RESOLUTIONS:-35k,160k}" \
+  --grids 50/all,50/1000/all --repeats 100 --out "$OUT/profile_h100.json" 2>&1 | quiet
 
-step "bench step on cuda"
-python3 -m gfem_sim.cli bench step --device cuda --resolutions "${RESOLUTIONS:-35k,160k}" --grids 50/all,50/1000/all \
-  --steps "${STEPS:-200}" --out "$OUT/bench_step_h100.json" --markdown "$OUT/bench_step_h100.md" 2>&1 | grep -v "^Module" | tee -a "$OUT/log.txt"
+step "haptic path: pose -> wrench with the device contact solve (block 35k)"
+timeout 180 python3 -m gfem_sim.cli bench wrench --device cuda --resolution 35k --out "$OUT/bench_wrench_h100.json" \
+  --markdown "$OUT/bench_wrench_h100.md" 2>&1 | quiet
 
-step "profile phases on cuda"
-python3 -m benchmarks.profile_step --device cuda --resolutions "${RESOLUTIONS:-35k,160k}" --grids 50/all,50/1000/all \
-  --out "$OUT/profile_h100.json" 2>&1 | grep -v "^Module" | tee -a "$OUT/log.txt"
-
-step "fracture off / on, 0 / 10 / 1000 damaged edges"
-python3 -m gfem_sim.cli bench fracture --device cuda --steps "${FSTEPS:-20}" --out "$OUT/bench_fracture_h100.json" \
-  --markdown "$OUT/bench_fracture_h100.md" 2>&1 | grep -v "^Module" | tee -a "$OUT/log.txt"
-
-step "cpu baseline on the same host (Warp cpu backend)"
-python3 -m gfem_sim.cli bench step --device cpu --resolutions 35k --grids 50/all --steps 10 --warmup 2 \
-  --out "$OUT/bench_step_cpu_h100_host.json" 2>&1 | grep -v "^Module" | tee -a "$OUT/log.txt"
+step "node step settings on the block (palpation, no reference)"
+timeout 120 python3 -m benchmarks.palpation --device cuda --resolution 35k --no-reference --out "$OUT/palpation_35k_h100" 2>&1 | quiet
 step "done"

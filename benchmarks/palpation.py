@@ -55,6 +55,8 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=2.0)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--out", default="docs/results/palpation_cpu", help="path prefix for .json, .csv, .png")
+    ap.add_argument("--no-reference", action="store_true",
+                    help="time the multigrid settings only (the direct reference takes minutes at 35k tets)")
     args = ap.parse_args(argv)
 
     import gfem_sim
@@ -64,12 +66,18 @@ def main(argv=None) -> int:
     scene = gfem_sim.load_scene("block", resolution=resolution)
     curves, rows = {}, []
     for name, overrides, smoothing in CONFIGS:
+        if args.no_reference and "reference" in name:
+            continue
         print(f"[palpation] {name} ...", file=sys.stderr, flush=True)
         t, f, ms = palpation(scene, device, overrides, smoothing, args.dt, args.duration)
         curves[name] = f
         rows.append({"config": name, "smoothing_h": smoothing, "step_ms_median": ms})
     for row in rows:
-        ref = curves[f"direct, smoothing {row['smoothing_h']:g}h (reference)"]
+        ref = curves.get(f"direct, smoothing {row['smoothing_h']:g}h (reference)")
+        if ref is None:
+            row["peak_force_n"] = float(curves[row["config"]].max())
+            print(f"  {row['config']:42s} peak {row['peak_force_n']:.3f} N, {row['step_ms_median']:.2f} ms/step", file=sys.stderr)
+            continue
         f = curves[row["config"]]
         row.update(
             peak_force_n=float(f.max()),
