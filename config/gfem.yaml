@@ -20,6 +20,10 @@ gfem:
     force_scale: 1.0
     pose_scale: 1.0
     pose_offset: [0.0, 0.0, 0.0]
+    pose_frame: world
+    workspace_margin: 0.1
+    max_pose_jump: 0.02
+    max_stamp_lead: 0.5
     cut_direction: [0.0, 0.0, -1.0]
     cut_depth: 0.02
     record: ''  # read-only

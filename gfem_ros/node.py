@@ -45,6 +45,7 @@ from gfem_sim.haptics import HapticModel
 from gfem_sim.simulation import Simulation, device_tool
 
 from . import parameters
+from .input_checks import PoseGate, check_cut_line
 from .rate import FixedRate
 
 # The device may publish best-effort or reliable: a best-effort reader accepts both; depth 1
@@ -78,18 +79,22 @@ class GfemNode(Node):
         )
         gfem_sim.device.prepare_kernels(device)
         self.haptic = HapticModel(max_force=p["max_force"])
+        self.bounds = self.sim.scene.mesh.bounds
+        self.gate = self._pose_gate()
         self._haptic_lock = threading.Lock()
         self._pose_lock = threading.Lock()
         self._pose = None  # (position, quaternion, stamp msg, arrival monotonic, sequence) in scene units
         self._pose_seq = 0
         self._record_failed = False
+        self._record_error = ""
         self._reset_request = None  # threading.Event the sim thread sets when done
         self._stop = threading.Event()
         self._threads = []
         self.stats = {
             "poses_received": 0, "poses_rejected": 0, "cuts_received": 0, "cuts_rejected": 0, "cut_edges": 0,
             "wrenches_published": 0, "meshes_published": 0, "points_published": 0, "markers_published": 0,
-            "non_finite_steps": 0, "resets": 0,
+            "non_finite_steps": 0, "resets": 0, "rollbacks": 0, "unrecovered_steps": 0, "cuts_missed": 0,
+            "pose_resettles": 0,
         }
         self._step_ms = deque(maxlen=1000)
         self._local_ms = deque(maxlen=1000)
@@ -119,9 +124,18 @@ class GfemNode(Node):
 
     # -- recording -------------------------------------------------------------------------------
     def _start_recording(self, path: str, layout: str) -> None:
+        from .recording import RecordingError
         from .session import SessionRecorder
 
-        self.recorder = SessionRecorder(path, self.params, layout)
+        try:
+            self.recorder = SessionRecorder(path, self.params, layout)
+        except FileExistsError:
+            raise GfemError(f"parameter record: {path!r} exists; gfem_node does not overwrite recordings") from None
+        except (RecordingError, OSError) as e:  # e.g. the disk is already full: simulate anyway
+            self._record_failed = True
+            self._record_error = str(e)
+            self.get_logger().error(f"recording not started: {e} (the simulation goes on)")
+            return
         self._recorded = {}
         for endpoint, qos in ((self.pose_sub, POSE_QOS), (self.cut_sub, None), (self.wrench_pub, None), (self.mesh_pub, MESH_QOS),
                               (self.points_pub, None), (self.diag_pub, None)):
@@ -170,12 +184,17 @@ class GfemNode(Node):
     def _on_pose(self, msg: PoseStamped) -> None:
         arrival = time.monotonic()
         self._record(self.pose_sub, msg)  # as received, bad ones included
-        position, quaternion, _, _ = adapt.pose_from_msg(msg)
-        ok, reason = adapt.pose_is_valid(position, quaternion, tol=1e-2)
+        position, quaternion, stamp, frame = adapt.pose_from_msg(msg)
+        position = self.params["pose_scale"] * position + np.asarray(self.params["pose_offset"], float)
+        settled = self.gate.resettled
+        ok, reason = self.gate.check(position, quaternion, stamp, frame, 1e-9 * self.get_clock().now().nanoseconds)
         if not ok:
             self._reject("poses_rejected", f"tool pose rejected: {reason}")
             return
-        position = self.params["pose_scale"] * position + np.asarray(self.params["pose_offset"], float)
+        if self.gate.resettled != settled:
+            self.stats["pose_resettles"] += 1
+            self.get_logger().warning(f"the device stayed {self.gate.settle} poses away from the last accepted pose: "
+                                      "taken as a real move (re-homed device?)", throttle_duration_sec=1.0)
         quaternion = quaternion / np.linalg.norm(quaternion)
         self.sim.set_tool_pose(position, quaternion)
         with self._pose_lock:
@@ -186,8 +205,9 @@ class GfemNode(Node):
     def _on_cut_line(self, msg: PolygonStamped) -> None:
         self._record(self.cut_sub, msg)
         polyline, frame = adapt.polyline_from_msg(msg)
-        if frame and frame != self.params["world_frame"]:
-            self._reject("cuts_rejected", f"cut_line rejected: frame_id {frame!r} is not {self.params['world_frame']!r}")
+        reason = check_cut_line(polyline, frame, self.params["world_frame"], self.bounds, self.params["cut_depth"])
+        if reason:
+            self._reject("cuts_rejected", f"cut_line rejected: {reason}")
             return
         try:
             self.sim.cut(polyline, self.params["cut_direction"], self.params["cut_depth"])
@@ -209,6 +229,10 @@ class GfemNode(Node):
         response.message = "reset to the rest state" if response.success else "reset timed out (simulation thread busy)"
         return response
 
+    def _pose_gate(self) -> PoseGate:
+        p = self.params
+        return PoseGate(p["pose_frame"], self.bounds, p["workspace_margin"], p["max_pose_jump"], p["max_stamp_lead"])
+
     def _on_set_parameters(self, changes):
         for change in changes:
             reason = parameters.check(change.name, change.value)
@@ -224,6 +248,10 @@ class GfemNode(Node):
             elif change.name == "max_force":
                 with self._haptic_lock:
                     self.haptic.max_force = float(change.value)
+            elif change.name in ("pose_frame", "workspace_margin", "max_pose_jump", "max_stamp_lead"):
+                last = self.gate.last_position
+                self.gate = self._pose_gate()
+                self.gate.last_position = last
         return SetParametersResult(successful=True)
 
     # -- simulation thread -----------------------------------------------------------------------
@@ -248,7 +276,19 @@ class GfemNode(Node):
             self._first_step = self._first_step or time.monotonic()
             report = self.sim.step()
             with self._haptic_lock:
-                self.haptic.update(self.sim.local_model)
+                if report.rolled_back:  # never render a diverged step: the force fades out instead
+                    self.haptic.update(_faded(self.sim.local_model))
+                else:
+                    self.haptic.update(self.sim.local_model)
+            if report.rolled_back:
+                self.stats["rollbacks"] += 1
+                self.stats["unrecovered_steps"] += int(not report.recovered)
+                self.get_logger().warning(
+                    "a step diverged: rolled back and retaken with the safer solver" if report.recovered else
+                    "a step diverged twice: the body is held at its last good state", throttle_duration_sec=1.0)
+            if self.sim.applied_cuts and report.cut_edges == 0:
+                self.stats["cuts_missed"] += len(self.sim.applied_cuts)
+                self.get_logger().warning("a cut line crossed no edge of the body", throttle_duration_sec=1.0)
             if self.recorder is not None:
                 self.recorder.write_step(self.sim, report)  # before this step's surface frames
             self._step_ms.append(report.step_ms)
@@ -341,16 +381,20 @@ class GfemNode(Node):
             "haptic_energy_dissipated_j": self.haptic.dissipated,
         }
         d.update(self.stats)
-        if self.recorder is not None:
-            d["recording"] = self.recorder.path
-            d["recording_error"] = self.recorder.error or ""
+        if self.params["record"]:
+            d["recording"] = self.params["record"]
+            d["recording_error"] = (self.recorder.error if self.recorder is not None else None) or self._record_error
         return d
 
     def _publish_diagnostics(self) -> None:
         d = self.diagnostics()
         status = DiagnosticStatus(name="gfem: simulation", hardware_id=str(self.sim.model.device))
-        if d["non_finite_steps"]:
-            status.level, status.message = DiagnosticStatus.ERROR, "non-finite contact force (haptic output faded)"
+        if d["non_finite_steps"] or d["unrecovered_steps"]:
+            status.level, status.message = DiagnosticStatus.ERROR, "diverged steps (haptic output faded; see rollbacks)"
+        elif d.get("recording_error"):
+            status.level, status.message = DiagnosticStatus.WARN, f"recording stopped: {d['recording_error']}"
+        elif d["rollbacks"]:
+            status.level, status.message = DiagnosticStatus.WARN, "steps rolled back and retaken with the safer solver"
         elif d["step_ms_median"] > 1e3 / self.params["rate_hz"]:
             status.level, status.message = DiagnosticStatus.WARN, "steps slower than rate_hz: running slower than real time"
         else:
@@ -359,6 +403,13 @@ class GfemNode(Node):
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self._stamp()
         self._publish(self.diag_pub, msg)
+
+
+def _faded(model):
+    """A local model the haptic loop must not render (it fades its last force to zero)."""
+    from dataclasses import replace
+
+    return replace(model, force=np.full(3, np.nan))
 
 
 def _type_name(msg_type) -> str:

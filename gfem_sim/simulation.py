@@ -48,6 +48,10 @@ class StepReport:
     finite: bool
     force: np.ndarray
     """Force on the tool [N], world frame."""
+    rolled_back: bool = False
+    """The step diverged and was taken again from the last good state (see `Simulation.step`)."""
+    recovered: bool = True
+    """False: the safer retry diverged too; the body was held at the last good state, at rest."""
 
 
 def device_tool(scene, shape: str = "sphere", radius: float = 0.005, smoothing: float = 0.5) -> Tool:
@@ -73,10 +77,20 @@ class Simulation:
     cut_direction [m] (3,), cut_depth [m]: how a cut polyline is swept into the body;
     stiffness_every: refresh the contact stiffness every k steps (the force every step);
     dt: time step [s] (None: the scene's). A real-time driver sets it to its period.
+    max_speed: a step that leaves a node faster than this [m/s] (or non-finite) has diverged:
+    tissue under a hand-held tool moves below ~1 m/s, so 50 m/s is an energy blow-up, not motion.
+    Below it, while anything moves faster than `energy_check_speed` [m/s], the step's energy is
+    checked: backward Euler dissipates, so the total energy (kinetic + elastic + contact +
+    gravity) after the step may not exceed the energy before it, taken with the tool and the
+    moving clamps already at their new poses (that is the work they did), by more than
+    `energy_tolerance` (relative; inexact linear solves are not exactly dissipative). A
+    diverging iteration grows the energy ~3x per step, so it is caught while the state it
+    started from is still physical.
     """
 
     def __init__(self, scene, device, tool: Tool | None = None, solver_overrides: dict | None = None,
-                 cut_direction=(0.0, 0.0, -1.0), cut_depth: float = 0.02, stiffness_every: int = 1, dt: float | None = None):
+                 cut_direction=(0.0, 0.0, -1.0), cut_depth: float = 0.02, stiffness_every: int = 1, dt: float | None = None,
+                 max_speed: float = 50.0, energy_check_speed: float = 0.1, energy_tolerance: float = 0.1):
         self.scene = scene
         self.dt = float(scene.dt if dt is None else dt)
         self.model = scene.build_model(device)
@@ -85,9 +99,17 @@ class Simulation:
         self.cut_direction = np.asarray(cut_direction, float)
         self.cut_depth = float(cut_depth)
         self.stiffness_every = max(1, int(stiffness_every))
+        self.max_speed = float(max_speed)
+        self.energy_check_speed = float(energy_check_speed)
+        self.energy_tolerance = float(energy_tolerance)
+        self._safe = None  # the fallback solver, built at the first divergence
+        self._energy_x = None
+        self.rollbacks = 0
+        self.unrecovered = 0
+
         self.control = scene.make_control(self.model)
         self._rest = State(self.model)
-        self.state, self._next = State(self.model), State(self.model)
+        self.state, self._next, self._half = State(self.model), State(self.model), State(self.model)
         self._lock = threading.Lock()  # guards the pose and the cut queue (set from other threads)
         self._residual = wp.zeros_like(self.solver.b)
         self.reset()
@@ -142,12 +164,25 @@ class Simulation:
         self.step_pose = (p, q)
         self.tool = replace(self.tool, position=p, orientation=q)
         self.control.set_tools([self.tool])
-        self.solver.step(self.state, self._next, self.control, self.dt)
+        solver, rolled_back, recovered = self.solver, False, True
+        solver.step(self.state, self._next, self.control, self.dt)
+        if not self._sane(solver, self.state, self._next):
+            # Diverged: self.state (the input) is still the last good state. Retry from it with the
+            # safer solver in two half steps; if that fails too, hold the body there, at rest.
+            rolled_back, solver = True, self._safe_solver()
+            self.rollbacks += 1
+            solver.step(self.state, self._half, self.control, 0.5 * self.dt)
+            solver.step(self._half, self._next, self.control, 0.5 * self.dt)
+            if not self._sane(solver, self.state, self._next):
+                recovered = False
+                self.unrecovered += 1
+                self._next.assign(self.state)
+                self._next.velocities.zero_()
         self.state, self._next = self._next, self.state
         self.steps += 1
         self.time += self.dt
 
-        residual = self._linear_residual()  # before the local model, which reuses A, b and dv
+        residual = self._linear_residual(solver)  # before the local model, which reuses A, b and dv
         t1 = time.perf_counter()
         force, torque, _ = self.solver.contact_wrench(self.state, self.control)
         if self.steps % self.stiffness_every == 0 or not np.any(self._stiffness):
@@ -166,10 +201,49 @@ class Simulation:
             time=self.time, step_ms=1e3 * (time.perf_counter() - t0), local_model_ms=local_ms,
             damaged_edges=damaged, cut_edges=cut_count, topology_changed=changed,
             residual=residual, finite=bool(np.all(np.isfinite(force))), force=force[0],
+            rolled_back=rolled_back, recovered=recovered,
         )
 
-    def _linear_residual(self) -> float:
-        s = self.solver
+    def _sane(self, solver, before: State, after: State) -> bool:
+        """False if the step before -> after diverged (see the class docstring)."""
+        v = after.velocities.numpy()
+        x = after.positions.numpy()
+        if not (np.all(np.isfinite(v)) and np.all(np.isfinite(x))):
+            return False
+        speed = float(np.sqrt((v * v).sum(axis=1).max())) if len(v) else 0.0
+        if speed > self.max_speed:
+            return False
+        if speed <= self.energy_check_speed:
+            return True
+        x0 = before.positions.numpy()
+        moving = self.model.constrained  # prescribed components move with the clamps' velocity
+        x0 = np.where(moving, x0 + self.dt * self.control.fixed_velocity.numpy(), x0)
+        e_before = self._energy(solver, x0, before.velocities.numpy())
+        e_after = self._energy(solver, x, v)
+        return e_after <= e_before + self.energy_tolerance * abs(e_before) + 1e-12
+
+    def _energy(self, solver, x: np.ndarray, v: np.ndarray) -> float:
+        """Kinetic + elastic + contact + gravity potential energy [J] at (x, v), tools as set."""
+        m = self.model.mass_host
+        if self._energy_x is None:
+            self._energy_x = wp.zeros(self.model.node_count, dtype=wp.vec3d, device=self.model.device)
+        self._energy_x.assign(x)
+        kinetic = 0.5 * float(np.sum(m * np.einsum("ij,ij->i", v, v)))
+        gravity = -float(np.sum(m * (x @ self.model.gravity)))
+        return kinetic + gravity + solver.elastic_energy(self._energy_x, self.control)
+
+    def _safe_solver(self):
+        """The paper's multigrid with l1-Jacobi smoothing (never overshoots, see smoothers.py) and
+        two more Newton iterations than the scene asks for, with a line search."""
+        if self._safe is None:
+            from .solver import SolverGalerkinMG
+
+            grid = getattr(getattr(self.solver, "hierarchy", None), "grid", "50/all")
+            newton = getattr(self.solver, "newton_iterations", 1) + 2
+            self._safe = SolverGalerkinMG(self.model, grid, "paper", newton_iterations=newton, line_search=True)
+        return self._safe
+
+    def _linear_residual(self, s) -> float:
         linalg.residual(s.A, s.b, s.dv, self._residual)
         b = np.linalg.norm(s.b.numpy())
         return float(np.linalg.norm(self._residual.numpy()) / b) if b > 0 else 0.0

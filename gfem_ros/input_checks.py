@@ -1,0 +1,85 @@
+"""What the node accepts from a device and from cut-line senders (pure Python, no ROS).
+
+A haptic session puts a hand in the loop: a glitching device must never teleport the tool into
+the tissue. Every pose passes `PoseGate.check`; a rejected one is dropped (the last good pose
+stays), counted and logged with its reason.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import msg_adapters as adapt
+
+
+class PoseGate:
+    """Accepts a device pose or says why not.
+
+    frame: the frame poses must be given in ("" in a message means unset and is accepted).
+    bounds: (lo, hi) [m] of the scene; positions farther than `margin` [m] outside are refused.
+    max_jump: [m] farther than this from the last accepted pose is a glitch, unless the device
+        stays there: `settle` consecutive poses within max_jump of each other are accepted as
+        the new position (a device re-homed or a pose offset changed), with a warning.
+    max_lead: [s] stamps further ahead of the node's clock are refused; stamps older than the
+        last accepted one are refused (out of order). A zero stamp means unstamped: accepted.
+    """
+
+    def __init__(self, frame: str, bounds, margin: float = 0.1, max_jump: float = 0.02, max_lead: float = 0.5,
+                 settle: int = 20, quaternion_tol: float = 1e-2):
+        self.frame = frame
+        self.lo, self.hi = (np.asarray(b, float) for b in bounds)
+        self.margin, self.max_jump, self.max_lead, self.settle = float(margin), float(max_jump), float(max_lead), int(settle)
+        self.quaternion_tol = float(quaternion_tol)
+        self.last_position = None
+        self.last_stamp = 0.0
+        self._candidate, self._candidate_count = None, 0
+        self.resettled = 0
+
+    def check(self, position, quaternion, stamp: float, frame: str, now: float) -> tuple[bool, str]:
+        """(accepted, reason) for a pose already mapped to the scene frame; `now` in seconds."""
+        ok, reason = adapt.pose_is_valid(position, quaternion, self.quaternion_tol)
+        if not ok:
+            return False, reason
+        if frame and frame != self.frame:
+            return False, f"frame_id is {frame!r}; poses must be in {self.frame!r} (parameter pose_frame)"
+        if stamp > 0.0:
+            if stamp > now + self.max_lead:
+                return False, f"stamp is {stamp - now:.3f} s in the future (more than max_stamp_lead {self.max_lead:g} s)"
+            if stamp < self.last_stamp:
+                return False, f"stamp is {self.last_stamp - stamp:.6f} s older than the last accepted pose (out of order)"
+        p = np.asarray(position, float)
+        outside = np.maximum(self.lo - p, p - self.hi).max()
+        if outside > self.margin:
+            return False, (f"position {np.round(p, 4).tolist()} m is {outside:.3f} m outside the scene "
+                           f"(more than workspace_margin {self.margin:g} m)")
+        if self.last_position is not None:
+            jump = float(np.linalg.norm(p - self.last_position))
+            if jump > self.max_jump:
+                if self._candidate is not None and np.linalg.norm(p - self._candidate) <= self.max_jump:
+                    self._candidate_count += 1
+                else:
+                    self._candidate, self._candidate_count = p, 1
+                if self._candidate_count < self.settle:
+                    return False, f"position jumped {1e3 * jump:.1f} mm since the last pose (more than max_pose_jump {1e3 * self.max_jump:g} mm)"
+                self.resettled += 1  # it stayed there: a real move, not a glitch
+        self._candidate, self._candidate_count = None, 0
+        self.last_position = p
+        if stamp > 0.0:
+            self.last_stamp = stamp
+        return True, ""
+
+
+def check_cut_line(polyline: np.ndarray, frame: str, world_frame: str, bounds, margin: float) -> str | None:
+    """Why a cut line is refused (None: accepted): frame, size, finiteness, and whether it comes
+    anywhere near the body (a line entirely away from it would cut nothing)."""
+    if frame and frame != world_frame:
+        return f"frame_id {frame!r} is not {world_frame!r}"
+    pts = np.asarray(polyline, float)
+    if pts.ndim != 2 or pts.shape[0] < 2:
+        return f"a cut line needs at least 2 points, got {len(pts)}"
+    if not np.all(np.isfinite(pts)):
+        return "cut line has non-finite points"
+    lo, hi = (np.asarray(b, float) for b in bounds)
+    if np.any(pts.min(axis=0) > hi + margin) or np.any(pts.max(axis=0) < lo - margin):
+        return f"cut line {np.round(pts.min(axis=0), 4).tolist()}..{np.round(pts.max(axis=0), 4).tolist()} m misses the body"
+    return None
