@@ -283,6 +283,11 @@ for _V, _M in ((wp.vec3d, wp.mat33d), (vec12d, mat12d)):
 
 def jacobi_sweep(A, dinv, b, x_in, x_out, omega: float) -> None:
     """x_out = x_in + omega D^-1 (b - A x_in): one damped block-Jacobi sweep."""
+    if _is12(A):  # coarse levels: one thread per scalar row and chunk (see RowParallelCG12)
+        ax = _apply12(A, x_in)
+        wp.launch(_rows12_jacobi, dim=(A.nrow, 12), inputs=[dinv.view(wp.float64), b.view(wp.float64), ax, x_in.view(wp.float64),
+                                                             wp.float64(omega)], outputs=[x_out.view(wp.float64)], device=A.device)
+        return
     wp.launch(
         _jacobi_sweep,
         dim=A.nrow,
@@ -294,6 +299,10 @@ def jacobi_sweep(A, dinv, b, x_in, x_out, omega: float) -> None:
 
 def residual(A, b, x, r) -> None:
     """r = b - A x."""
+    if _is12(A):
+        ax = _apply12(A, x)
+        wp.launch(_rows12_residual, dim=(A.nrow, 12), inputs=[b.view(wp.float64), ax], outputs=[r.view(wp.float64)], device=A.device)
+        return
     wp.launch(_residual, dim=A.nrow, inputs=[A.offsets, A.columns, A.values, b, x], outputs=[r], device=A.device)
 
 
@@ -319,6 +328,195 @@ def count_nonzero(values: wp.array, out: wp.array) -> int:
     out.zero_()
     wp.launch(_count_nonzero, dim=values.shape[0], inputs=[values], outputs=[out], device=values.device)
     return int(out.numpy()[0])
+
+
+# Row-parallel CG for 12-DOF blocks (the coarse levels). With one thread per block row, a
+# 50-handle coarse system runs 50 threads, each through ~50 dense 12x12 blocks: 85 us per
+# direction launch on an H200, most of a step (benchmarks/profile_step.py). Here one thread
+# takes one scalar row of a chunk of at most CHUNK12 blocks: 12 x (rows x chunks) threads, and
+# the dot products go into per-row partial sums (few atomics per address) that the next kernel
+# adds up. Vectors are (n, 12) float64 views; ap alternates between two buffers so the update
+# kernel can clear the one the next direction kernel accumulates into.
+CHUNK12 = 8
+
+
+@wp.kernel
+def _cg12_residual(task_row: wp.array(dtype=wp.int32), task_start: wp.array(dtype=wp.int32), task_end: wp.array(dtype=wp.int32),
+                   columns: wp.array(dtype=wp.int32), values: wp.array3d(dtype=wp.float64), x: wp.array2d(dtype=wp.float64),
+                   ax: wp.array2d(dtype=wp.float64)):
+    t, r = wp.tid()
+    acc = wp.float64(0.0)
+    for k in range(task_start[t], task_end[t]):
+        j = columns[k]
+        for s in range(12):
+            acc += values[k, r, s] * x[j, s]
+    wp.atomic_add(ax, task_row[t], r, acc)
+
+
+@wp.kernel
+def _cg12_start(dinv: wp.array3d(dtype=wp.float64), b: wp.array2d(dtype=wp.float64), ax: wp.array2d(dtype=wp.float64),
+                r_out: wp.array2d(dtype=wp.float64), z: wp.array2d(dtype=wp.float64), p: wp.array2d(dtype=wp.float64),
+                rz_rows: wp.array2d(dtype=wp.float64)):
+    # r = b - A x (A x summed by _cg12_residual), z = M r, p = 0, rz_rows[0, i] = r_i . z_i
+    i, r = wp.tid()
+    zr = wp.float64(0.0)
+    for s in range(12):
+        zr += dinv[i, r, s] * (b[i, s] - ax[i, s])
+    ri = b[i, r] - ax[i, r]
+    r_out[i, r] = ri
+    z[i, r] = zr
+    p[i, r] = wp.float64(0.0)
+    wp.atomic_add(rz_rows, 0, i, ri * zr)
+
+
+@wp.kernel
+def _cg12_direction(task_row: wp.array(dtype=wp.int32), task_start: wp.array(dtype=wp.int32), task_end: wp.array(dtype=wp.int32),
+                    task_first: wp.array(dtype=wp.int32), columns: wp.array(dtype=wp.int32), values: wp.array3d(dtype=wp.float64),
+                    z: wp.array2d(dtype=wp.float64), p_old: wp.array2d(dtype=wp.float64), rz_rows: wp.array2d(dtype=wp.float64),
+                    it: int, p_new: wp.array2d(dtype=wp.float64), ap: wp.array2d(dtype=wp.float64), pap_rows: wp.array2d(dtype=wp.float64)):
+    # p = z + beta p_old and (A p) partial sums, as _cg_direction, one scalar row and chunk each.
+    t, r = wp.tid()
+    i = task_row[t]
+    beta = wp.float64(0.0)
+    if it > 0:
+        num = wp.float64(0.0)
+        den = wp.float64(0.0)
+        for q in range(rz_rows.shape[1]):
+            num += rz_rows[it, q]
+            den += rz_rows[it - 1, q]
+        beta = num / wp.max(den, wp.float64(1e-300))
+    acc = wp.float64(0.0)
+    for k in range(task_start[t], task_end[t]):
+        j = columns[k]
+        for s in range(12):
+            acc += values[k, r, s] * (z[j, s] + beta * p_old[j, s])
+    wp.atomic_add(ap, i, r, acc)
+    pir = z[i, r] + beta * p_old[i, r]
+    if task_first[t] != 0:
+        p_new[i, r] = pir
+    wp.atomic_add(pap_rows, it, i, pir * acc)
+
+
+@wp.kernel
+def _cg12_update(dinv: wp.array3d(dtype=wp.float64), p: wp.array2d(dtype=wp.float64), ap: wp.array2d(dtype=wp.float64),
+                 ap_next: wp.array2d(dtype=wp.float64), rz_rows: wp.array2d(dtype=wp.float64), pap_rows: wp.array2d(dtype=wp.float64),
+                 it: int, x: wp.array2d(dtype=wp.float64), r_in: wp.array2d(dtype=wp.float64), r_out: wp.array2d(dtype=wp.float64),
+                 z: wp.array2d(dtype=wp.float64)):
+    i, r = wp.tid()
+    num = wp.float64(0.0)
+    den = wp.float64(0.0)
+    for q in range(rz_rows.shape[1]):
+        num += rz_rows[it, q]
+        den += pap_rows[it, q]
+    alpha = wp.float64(0.0)
+    if den > wp.float64(0.0):
+        alpha = num / den
+    # Every thread of row i needs all of the updated r_i to form z_i = M r_i: it recomputes the
+    # 12 entries (cheap) from r_in; the residual goes to the other buffer, so nobody races.
+    zr = wp.float64(0.0)
+    for s in range(12):
+        zr += dinv[i, r, s] * (r_in[i, s] - alpha * ap[i, s])
+    ri = r_in[i, r] - alpha * ap[i, r]
+    r_out[i, r] = ri
+    x[i, r] = x[i, r] + alpha * p[i, r]
+    z[i, r] = zr
+    ap_next[i, r] = wp.float64(0.0)  # the buffer the next direction kernel accumulates into
+    wp.atomic_add(rz_rows, it + 1, i, ri * zr)
+
+
+@wp.kernel
+def _rows12_jacobi(dinv: wp.array3d(dtype=wp.float64), b: wp.array2d(dtype=wp.float64), ax: wp.array2d(dtype=wp.float64),
+                   x_in: wp.array2d(dtype=wp.float64), omega: wp.float64, x_out: wp.array2d(dtype=wp.float64)):
+    i, r = wp.tid()
+    acc = wp.float64(0.0)
+    for s in range(12):
+        acc += dinv[i, r, s] * (b[i, s] - ax[i, s])
+    x_out[i, r] = x_in[i, r] + omega * acc
+
+
+@wp.kernel
+def _rows12_residual(b: wp.array2d(dtype=wp.float64), ax: wp.array2d(dtype=wp.float64), r_out: wp.array2d(dtype=wp.float64)):
+    i, r = wp.tid()
+    r_out[i, r] = b[i, r] - ax[i, r]
+
+
+_ROW_TASKS = {}
+_SCRATCH = {}
+
+
+def _row_tasks(A):
+    """(owner, start, end, first) of A's block rows cut into chunks of CHUNK12 blocks (cached by
+    pattern: coarse patterns are built once)."""
+    key = (A.offsets.ptr, A.nrow, str(A.device))
+    if key not in _ROW_TASKS:
+        offsets = A.offsets.numpy()[: A.nrow + 1]
+        owner, start, end = chunk_ranges(offsets, CHUNK12)
+        first = (start == offsets[owner]).astype(np.int32)
+        _ROW_TASKS[key] = tuple(wp.array(a, dtype=wp.int32, device=A.device) for a in (owner, start, end, first))
+    return _ROW_TASKS[key]
+
+
+def _apply12(A, x: wp.array) -> wp.array:
+    """A x for 12x12 blocks, row-parallel, into a cached (n, 12) scratch array."""
+    key = (A.nrow, str(A.device))
+    if key not in _SCRATCH:
+        _SCRATCH[key] = wp.zeros((A.nrow, 12), dtype=wp.float64, device=A.device)
+    ax = _SCRATCH[key]
+    owner, start, end, _ = _row_tasks(A)
+    ax.zero_()
+    wp.launch(_cg12_residual, dim=(owner.shape[0], 12), inputs=[owner, start, end, A.columns, A.values.view(wp.float64), x.view(wp.float64)],
+              outputs=[ax], device=A.device)
+    return ax
+
+
+def _is12(A) -> bool:
+    return A.values.dtype == mat12d
+
+
+class RowParallelCG12:
+    """`FixedIterationCG` for 12-DOF blocks with the row-parallel kernels above (same
+    iterates up to rounding); three launches to start, two per iteration, graph capturable."""
+
+    def __init__(self, n: int, device, iterations: int):
+        self.iterations, self.n = iterations, n
+        z2 = lambda: wp.zeros((n, 12), dtype=wp.float64, device=device)  # noqa: E731
+        self.r = [z2(), z2()]
+        self.z, self.ax = z2(), z2()
+        self.p = [z2(), z2()]
+        self.ap = [z2(), z2()]
+        self.rz_rows = wp.zeros((iterations + 1, n), dtype=wp.float64, device=device)
+        self.pap_rows = wp.zeros((iterations, n), dtype=wp.float64, device=device)
+        self._tasks = None
+
+    def _tasks_of(self, A):
+        key = A.offsets.ptr
+        if self._tasks is None or self._tasks[0] != key:
+            offsets = A.offsets.numpy()[: A.nrow + 1]
+            owner, start, end = chunk_ranges(offsets, CHUNK12)
+            first = (start == offsets[owner]).astype(np.int32)
+            dev = A.device
+            self._tasks = (key, *(wp.array(a, dtype=wp.int32, device=dev) for a in (owner, start, end, first)))
+        return self._tasks[1:]
+
+    def solve(self, A, dinv, b, x) -> None:
+        n, dev = A.nrow, A.device
+        owner, start, end, first = self._tasks_of(A)
+        tasks = owner.shape[0]
+        values = A.values.view(wp.float64)
+        D, b2, x2 = dinv.view(wp.float64), b.view(wp.float64), x.view(wp.float64)
+        self.rz_rows.zero_()
+        self.pap_rows.zero_()
+        self.ax.zero_()
+        self.ap[0].zero_()
+        wp.launch(_cg12_residual, dim=(tasks, 12), inputs=[owner, start, end, A.columns, values, x2], outputs=[self.ax], device=dev)
+        wp.launch(_cg12_start, dim=(n, 12), inputs=[D, b2, self.ax], outputs=[self.r[0], self.z, self.p[0], self.rz_rows], device=dev)
+        for it in range(self.iterations):
+            p_old, p_new = self.p[it % 2], self.p[(it + 1) % 2]
+            ap, ap_next = self.ap[it % 2], self.ap[(it + 1) % 2]
+            wp.launch(_cg12_direction, dim=(tasks, 12), inputs=[owner, start, end, first, A.columns, values, self.z, p_old, self.rz_rows, it],
+                      outputs=[p_new, ap, self.pap_rows], device=dev)
+            wp.launch(_cg12_update, dim=(n, 12), inputs=[D, p_new, ap, ap_next, self.rz_rows, self.pap_rows, it, x2, self.r[it % 2]],
+                      outputs=[self.r[(it + 1) % 2], self.z], device=dev)
 
 
 class FixedIterationCG:

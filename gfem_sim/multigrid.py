@@ -263,7 +263,7 @@ class GalerkinMultigrid:
         self.levels = [_CoarseLevel(level, device, chunk) for level in hierarchy.levels]
         coarsest = self.levels[-1]
         if options.coarse_solver == "cg":
-            self._cg = linalg.FixedIterationCG(coarsest.count, vec12d, device, options.coarse_iterations)
+            self._cg = linalg.RowParallelCG12(coarsest.count, device, options.coarse_iterations)
 
     # -- per matrix ----------------------------------------------------------------------------
     def prepare(self, A) -> None:
