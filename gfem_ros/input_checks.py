@@ -19,17 +19,22 @@ class PoseGate:
     bounds: (lo, hi) [m] of the scene; positions farther than `margin` [m] outside are refused.
     max_jump: [m] farther than this from the last accepted pose is a glitch, unless the device
         stays there: `settle` consecutive poses within max_jump of each other are accepted as
-        the new position (a device re-homed or a pose offset changed), with a warning.
+        the new position (a device re-homed or a pose offset changed), with a warning. The limit
+        grows by `max_speed` [m/s] times the time since the last accepted pose (stamps, or
+        arrival when unstamped): a node that skipped poses while busy must not see a normal
+        hand motion as a jump.
     max_lead: [s] stamps further ahead of the node's clock are refused; stamps older than the
         last accepted one are refused (out of order). A zero stamp means unstamped: accepted.
     """
 
     def __init__(self, frame: str, bounds, margin: float = 0.1, max_jump: float = 0.02, max_lead: float = 0.5,
-                 settle: int = 20, quaternion_tol: float = 1e-2):
+                 settle: int = 20, quaternion_tol: float = 1e-2, max_speed: float = 2.0):
         self.frame = frame
         self.lo, self.hi = (np.asarray(b, float) for b in bounds)
         self.margin, self.max_jump, self.max_lead, self.settle = float(margin), float(max_jump), float(max_lead), int(settle)
         self.quaternion_tol = float(quaternion_tol)
+        self.max_speed = float(max_speed)
+        self.last_time = None
         self.last_position = None
         self.last_stamp = 0.0
         self._candidate, self._candidate_count = None, 0
@@ -54,7 +59,9 @@ class PoseGate:
                            f"(more than workspace_margin {self.margin:g} m)")
         if self.last_position is not None:
             jump = float(np.linalg.norm(p - self.last_position))
-            if jump > self.max_jump:
+            t = stamp if stamp > 0.0 else now
+            elapsed = max(t - self.last_time, 0.0) if self.last_time is not None else 0.0
+            if jump > self.max_jump + self.max_speed * elapsed:
                 if self._candidate is not None and np.linalg.norm(p - self._candidate) <= self.max_jump:
                     self._candidate_count += 1
                 else:
@@ -64,6 +71,7 @@ class PoseGate:
                 self.resettled += 1  # it stayed there: a real move, not a glitch
         self._candidate, self._candidate_count = None, 0
         self.last_position = p
+        self.last_time = stamp if stamp > 0.0 else now
         if stamp > 0.0:
             self.last_stamp = stamp
         return True, ""

@@ -51,6 +51,7 @@ from .rate import FixedRate
 # The device may publish best-effort or reliable: a best-effort reader accepts both; depth 1
 # because only the latest pose matters.
 POSE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
+CUT_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 # Late joiners (RViz, a recorder) get the current topology at once.
 MESH_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -105,7 +106,8 @@ class GfemNode(Node):
         self._first_step = None  # monotonic time of the first step: the real-time factor's origin
 
         self.pose_sub = self.create_subscription(PoseStamped, "tool/measured_cp", self._on_pose, POSE_QOS)
-        self.cut_sub = self.create_subscription(PolygonStamped, "cut_line", self._on_cut_line, 10)
+        # Every cut line counts (unlike poses): a deep history, so a burst is queued, not overwritten.
+        self.cut_sub = self.create_subscription(PolygonStamped, "cut_line", self._on_cut_line, CUT_QOS)
         self.wrench_pub = self.create_publisher(WrenchStamped, "tool/contact_wrench", 10)
         self.mesh_pub = self.create_publisher(Mesh, "surface_mesh", MESH_QOS)
         self.points_pub = self.create_publisher(PointCloud2, "surface_points", 2)
@@ -314,6 +316,7 @@ class GfemNode(Node):
     def _do_reset(self) -> None:
         done, self._reset_request = self._reset_request, None
         self.sim.reset()
+        self._first_step = time.monotonic()  # the real-time factor restarts with the simulated time
         with self._haptic_lock:
             self.haptic = HapticModel(max_force=self.params["max_force"])
         self._publish_mesh()
@@ -384,6 +387,9 @@ class GfemNode(Node):
         if self.params["record"]:
             d["recording"] = self.params["record"]
             d["recording_error"] = (self.recorder.error if self.recorder is not None else None) or self._record_error
+            if self.recorder is not None:
+                d["recording_dropped"] = self.recorder.mcap.dropped  # over the writer's queue limit
+                d["recording_queued_bytes"] = self.recorder.mcap._queued_bytes
         return d
 
     def _publish_diagnostics(self) -> None:
@@ -439,6 +445,10 @@ def main(args=None):
     except GfemError as e:
         print(f"gfem_node: {e}", flush=True)
         raise SystemExit(2)
+    except Exception:
+        if rclpy.ok():
+            raise
+        # a signal landed inside an rclpy call while the context shut down: a normal stop
     finally:
         if node is not None:
             node.destroy_node()

@@ -178,8 +178,13 @@ def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, pr
 def _csv_row(scene, sim, state, control, t) -> dict:
     from .metrics import probe_values
 
+    from .metrics import pieces
+
     positions = state.positions.numpy()
-    row = {"time_s": t, "damaged_edges": int(np.count_nonzero(state.damage.numpy()))}
+    damage = state.damage.numpy()
+    row = {"time_s": t, "damaged_edges": int(np.count_nonzero(damage))}
+    if row["damaged_edges"] or sim.fracture is not None:
+        row["pieces"] = pieces(scene.mesh, damage)[0]
     if scene.probes:
         row.update(probe_values(scene, positions, sim.reaction_forces(state)))
     if scene.tools:

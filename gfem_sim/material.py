@@ -46,8 +46,8 @@ class Material:
     tensile_strength: float | None = None
 
     def __post_init__(self):
-        if self.model not in MATERIAL_MODELS:
-            raise MaterialError(f"material.model is {self.model!r}; allowed: {', '.join(MATERIAL_MODELS)}")
+        if not isinstance(self.model, str) or self.model not in MATERIAL_MODELS:
+            raise MaterialError(f"material.model is {_show(self.model)}; allowed: {', '.join(MATERIAL_MODELS)}")
         _check_finite("material.youngs_modulus", self.youngs_modulus)
         _check_finite("material.poisson_ratio", self.poisson_ratio)
         _check_finite("material.density", self.density)
@@ -66,6 +66,11 @@ class Material:
             _check_finite("material.tensile_strength", self.tensile_strength)
             if self.tensile_strength <= 0.0:
                 raise MaterialError(f"material.tensile_strength is {self.tensile_strength} Pa; it must be > 0")
+        mu, lam = lame_parameters(float(self.youngs_modulus), float(self.poisson_ratio))
+        if not (math.isfinite(mu) and math.isfinite(lam)):
+            raise MaterialError(
+                f"material.youngs_modulus {self.youngs_modulus} Pa with material.poisson_ratio {self.poisson_ratio} "
+                f"gives Lame parameters mu = {mu}, lambda = {lam} Pa; they must be finite")
 
     @property
     def model_id(self) -> int:
@@ -84,6 +89,17 @@ class Material:
         return mu, lam
 
 
+def _show(value, limit: int = 80) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _check_finite(name: str, value) -> None:
-    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-        raise MaterialError(f"{name} must be a finite number, got {value!r}")
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        raise MaterialError(f"{name} must be a finite number, got {_show(value)}")
+    try:
+        finite = math.isfinite(value)
+    except OverflowError:  # an int beyond the float range
+        finite = False
+    if not finite:
+        raise MaterialError(f"{name} must be a finite number, got {_show(value)}")

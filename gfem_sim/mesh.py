@@ -34,6 +34,7 @@ __all__ = [
     "SURFACE_EXTENSIONS",
     "TetMesh",
     "validate",
+    "check_conforming",
     "box",
     "graded_axis",
     "tensor_box",
@@ -357,6 +358,45 @@ def validate(vertices, tets, *, volume_tol: float = 1e-12) -> TetMesh:
         )
         tets[inverted] = tets[inverted][:, [0, 1, 3, 2]]
     return TetMesh(_frozen(vertices), _frozen(tets))
+
+
+def check_conforming(mesh: TetMesh) -> None:
+    """MeshError unless `mesh` is conforming: no triangle face is shared by more than two tets,
+    and two tets sharing a face lie on opposite sides of it.
+
+    Run on meshes read from files: a tet that was inverted because its vertex was dragged across
+    a neighbour (a folded mesh) passes `validate` once reoriented, but then overlaps that
+    neighbour; this finds it. (A tet merely listed in the other vertex order does not overlap.)
+    """
+    tets = mesh.tets
+    faces = tets[:, TET_FACES].reshape(-1, 3)  # outward for a positive tet
+    order = np.argsort(faces, axis=1, kind="stable")
+    # Parity of the permutation sorting each face: two tets on opposite sides of a shared face
+    # list it with opposite orientation, i.e. opposite parity.
+    parity = ((order[:, 0] > order[:, 1]).astype(np.int8) + (order[:, 0] > order[:, 2])
+              + (order[:, 1] > order[:, 2])) % 2
+    _, inverse, counts = _unique_rows(np.sort(faces, axis=1), mesh.node_count)
+    owner = np.arange(len(faces)) // 4
+    crowded = counts[inverse] > 2
+    if crowded.any():
+        face = int(inverse[np.argmax(crowded)])
+        sharing = owner[inverse == face]
+        raise MeshError(
+            f"face (vertices {', '.join(str(v) for v in np.sort(faces[np.argmax(crowded)]))}) is shared by "
+            f"{len(sharing)} tets ({', '.join(f'tets[{t}]' for t in sharing[:6])}); a face borders at most 2"
+        )
+    paired = np.flatnonzero(counts[inverse] == 2)
+    paired = paired[np.argsort(inverse[paired], kind="stable")]  # the two sides of each face adjacent
+    first, second = paired[0::2], paired[1::2]
+    same_side = parity[first] == parity[second]
+    if same_side.any():
+        k = int(np.argmax(same_side))
+        a_tet, b_tet = int(owner[first[k]]), int(owner[second[k]])
+        raise MeshError(
+            f"tets[{a_tet}] and tets[{b_tet}] overlap: both lie on the same side of their shared face "
+            f"(vertices {', '.join(str(v) for v in np.sort(faces[first[k]]))}); the mesh is folded (an inverted "
+            f"element) or holds a duplicate tet ({int(same_side.sum())} such faces in total)"
+        )
 
 
 # --------------------------------------------------------------------------------------------
@@ -923,6 +963,8 @@ def load(path: str | Path) -> TetMesh:
     other file must sit beside it), MEDIT .mesh, and anything else meshio reads. Only "tetra"
     cells are used; triangles, lines etc. in the file are ignored, and so are vertices no tet
     uses. Surface extensions (`SURFACE_EXTENSIONS`) go to `from_surface` with its defaults.
+    The tets must pass `validate` (inverted ones are reoriented) and `check_conforming` (no
+    folded or duplicate tets, no face shared by three); MeshError otherwise.
     """
     path = Path(path)
     if path.suffix.lower() in SURFACE_EXTENSIONS:
@@ -942,6 +984,7 @@ def load(path: str | Path) -> TetMesh:
         raise MeshError(f"mesh file {path} could not be read by meshio: {exc}") from exc
     try:
         checked = validate(mesh.points, _tetra_cells(mesh))
+        check_conforming(checked)
     except MeshError as exc:
         raise MeshError(f"mesh file {path}: {exc}") from None
     if len(np.unique(checked.tets)) == checked.node_count:

@@ -5,9 +5,26 @@
     solver = scene.make_solver(model)
 
 Built-in scenes live in `gfem_sim/scenes/*.yaml`; a path to another YAML file works the same way.
-Files are read with `yaml.safe_load` (data only) and checked field by field: an unknown key, a
-wrong type or an out-of-range value raises `SceneError` naming the field. Each scene has a
-resolution knob: "5k", "35k", "160k" (approximate tet counts) or any integer target.
+Files are read with a `yaml.SafeLoader` subclass (data only: `!!python/...` and other object tags
+are refused) and checked field by field: an unknown key, a wrong type or an out-of-range value
+raises `SceneError` (or `MaterialError` for `material.*`) naming the field. Each scene has a
+resolution knob: "5k", "35k", "160k" (approximate tet counts) or any integer target up to
+`MAX_RESOLUTION`.
+
+Limits, checked before anything is built: a scene file is at most `MAX_SCENE_BYTES` (1 MiB);
+its YAML may nest at most `MAX_YAML_DEPTH` levels and, with anchors and aliases (`&a` / `*a`,
+`<<: *a`) expanded, hold at most `MAX_YAML_NODES` nodes (a "billion laughs" file is refused
+without being expanded; a recursive alias is refused too).
+
+Mesh files (`mesh: {type: file, path: ...}`): a relative `path` is looked up in the scene
+file's folder, then in each folder of the environment variable `GFEM_DATA_PATH`
+(`os.pathsep`-separated, like PATH). Wherever it is found, the path, with `..` and symlinks
+resolved (`Path.resolve()`), must lie inside the scene file's folder (or below it) or inside one
+of the `GFEM_DATA_PATH` folders; an absolute path elsewhere, a `../` escape or a symlink
+pointing out is refused with a `SceneError` naming `mesh.path` and the allowed folders. (TetGen
+`.node`/`.ele` pairs: both files are checked.) Built-in scenes use no mesh files. Surface files
+(`.obj`, `.stl`, ...) must be closed (watertight); tet files must be conforming (no face shared
+by more than two tets, no two tets overlapping across a face: a folded, inverted element).
 
 Example (the built-in cantilever):
 
@@ -26,6 +43,7 @@ Example (the built-in cantilever):
 from __future__ import annotations
 
 import math
+import os
 import re
 from dataclasses import dataclass, field
 from importlib import resources
@@ -38,11 +56,27 @@ from . import mesh as meshes
 from .errors import GfemError, SceneError
 from .material import Material
 from .model import build_model
+from .multigrid import COARSE_SOLVERS, PRESETS
+from .smoothers import SMOOTHERS
 from .solver import SOLVERS, make_solver
 
-__all__ = ["BUILTIN_SCENES", "RESOLUTIONS", "Scene", "builtin_scene_names", "load_scene", "select_nodes"]
+__all__ = ["BUILTIN_SCENES", "DATA_PATH_ENV", "MAX_RESOLUTION", "MAX_SCENE_BYTES", "RESOLUTIONS", "Scene",
+           "allowed_mesh_folders", "builtin_scene_names", "load_scene", "select_nodes"]
 
 RESOLUTIONS = {"5k": 5_000, "35k": 35_000, "160k": 160_000}
+MAX_RESOLUTION = 20_000_000
+"""Largest integer `resolution` (target tet count) a scene may ask for."""
+MAX_CELLS_ACROSS = 400
+"""Largest `mesh.cells_across` of a surface file (the lattice is cells_across^3 cubes at most)."""
+MAX_SCENE_BYTES = 1 << 20
+"""Largest scene file read (bytes); a larger one is refused before parsing."""
+MAX_YAML_NODES = 20_000
+"""Most YAML nodes a scene may hold, with its aliases expanded (a billion-laughs guard); real
+scenes hold a few hundred."""
+MAX_YAML_DEPTH = 64
+"""Deepest YAML nesting a scene may have (real scenes need about 6)."""
+DATA_PATH_ENV = "GFEM_DATA_PATH"
+"""Environment variable: extra folders (os.pathsep-separated) scene mesh files may come from."""
 _TOP_KEYS = {"name", "description", "mesh", "material", "fixed", "moving", "fracture", "probes", "tools", "gravity", "dt",
              "steps", "solver", "resolution", "metrics"}
 _METRICS = {"tip_deflection", "volume_change", "pieces"}
@@ -151,16 +185,26 @@ def solver_from_config(cfg: dict, model):
 # -- field checks ------------------------------------------------------------------------------
 
 
+def _show(value, limit: int = 80) -> str:
+    """repr(value), cut short: a message quoting a whole malformed document helps no one."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _require(d: dict, key: str, where: str):
     if key not in d:
         raise SceneError(f"{where}.{key} is missing")
     return d[key]
 
 
-def _number(value, where: str, *, positive=False, integer=False, minimum=None) -> float:
+def _number(value, where: str, *, positive=False, integer=False, minimum=None, maximum=None) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise SceneError(f"{where} must be a number, got {value!r}")
-    if not math.isfinite(value):
+        raise SceneError(f"{where} must be a number, got {_show(value)}")
+    try:
+        as_float = float(value)
+    except OverflowError:  # an int beyond the float range
+        raise SceneError(f"{where} is out of range, got {_show(value)}") from None
+    if not math.isfinite(as_float):
         raise SceneError(f"{where} must be finite, got {value!r}")
     if integer and int(value) != value:
         raise SceneError(f"{where} must be an integer, got {value!r}")
@@ -168,13 +212,48 @@ def _number(value, where: str, *, positive=False, integer=False, minimum=None) -
         raise SceneError(f"{where} must be > 0, got {value!r}")
     if minimum is not None and value < minimum:
         raise SceneError(f"{where} must be >= {minimum}, got {value!r}")
-    return int(value) if integer else float(value)
+    if maximum is not None and value > maximum:
+        raise SceneError(f"{where} must be <= {maximum}, got {_show(value)}")
+    return int(value) if integer else as_float
+
+
+MIN_LENGTH, MAX_LENGTH = 1.0e-9, 1.0e6
+"""Range of mesh lengths and |coordinates| [m] a scene may use (1 nm to 1000 km)."""
+
+
+def _length(value, where: str) -> float:
+    length = _number(value, where, positive=True)
+    if not MIN_LENGTH <= length <= MAX_LENGTH:
+        raise SceneError(f"{where} is {length:g} m; mesh lengths must be in [{MIN_LENGTH:g}, {MAX_LENGTH:g}] m")
+    return length
+
+
+def _point(value, where: str) -> np.ndarray:
+    point = _vector3(value, where)
+    if np.abs(point).max() > MAX_LENGTH:
+        raise SceneError(f"{where} is {point.tolist()}; mesh coordinates must be within +-{MAX_LENGTH:g} m")
+    return point
 
 
 def _vector3(value, where: str) -> np.ndarray:
     if not isinstance(value, (list, tuple)) or len(value) != 3:
-        raise SceneError(f"{where} must be a list of 3 numbers, got {value!r}")
+        raise SceneError(f"{where} must be a list of 3 numbers, got {_show(value)}")
     return np.array([_number(v, f"{where}[{i}]") for i, v in enumerate(value)])
+
+
+def _string(value, where: str, choices=None) -> str:
+    """A string field, optionally one of `choices` (checked without hashing `value`)."""
+    if not isinstance(value, str):
+        allowed = f" ({', '.join(choices)})" if choices else ""
+        raise SceneError(f"{where} must be a string{allowed}, got {_show(value)}")
+    if choices is not None and value not in choices:
+        raise SceneError(f"{where} is {_show(value)}; allowed: {', '.join(choices)}")
+    return value
+
+
+def _keys(keys) -> list[str]:
+    """Sorted names of mapping keys of any type (YAML keys may be ints, None, bools, ...)."""
+    return sorted(str(k) for k in keys)
 
 
 def _mapping(value, where: str, allowed: set | None = None) -> dict:
@@ -183,39 +262,53 @@ def _mapping(value, where: str, allowed: set | None = None) -> dict:
     if allowed is not None:
         unknown = set(value) - allowed
         if unknown:
-            raise SceneError(f"{where}: unknown field(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
+            raise SceneError(f"{where}: unknown field(s) {_keys(unknown)}; allowed: {sorted(allowed)}")
     return value
 
 
-def _resolution(value) -> int:
+def _resolution(value, where: str = "resolution") -> int:
     if isinstance(value, str):
         if value not in RESOLUTIONS:
-            raise SceneError(f"resolution is {value!r}; use one of {', '.join(RESOLUTIONS)} or an integer tet count")
+            raise SceneError(f"{where} is {_show(value)}; use one of {', '.join(RESOLUTIONS)} or an integer tet count")
         return RESOLUTIONS[value]
-    return _number(value, "resolution", integer=True, minimum=6)
+    return _number(value, where, integer=True, minimum=6, maximum=MAX_RESOLUTION)
+
+
+def _cells(target: int, *, aspect=(1.0, 1.0, 1.0), fill: float = 1.0, where: str = "mesh") -> tuple[int, int, int]:
+    """Lattice cells for about `target` tets; SceneError where the shape is so elongated that
+    one cell across its thinnest side already means far more tets than asked for."""
+    cells = meshes.cells_for_tet_count(target, aspect=aspect, fill=fill)
+    count = 6.0 * fill * float(np.prod(np.asarray(cells, dtype=float)))
+    if count > 4.0 * target + 10_000:
+        raise SceneError(
+            f"{where}: side ratios {', '.join(f'{a:.3g}' for a in aspect)} are too extreme for resolution {target}: "
+            f"the lattice would have about {count:.3g} tets")
+    return cells
 
 
 # -- meshes ------------------------------------------------------------------------------------
 
 
 def _build_mesh(spec: dict, target: int, base: Path) -> meshes.TetMesh:
-    kind = _require(spec, "type", "mesh")
+    kind = _string(_require(spec, "type", "mesh"), "mesh.type", ("beam", "box", "sphere", "file"))
     if kind == "beam":
         _mapping(spec, "mesh", {"type", "length", "width", "height"})
-        L, W, H = (_number(_require(spec, k, "mesh"), f"mesh.{k}", positive=True) for k in ("length", "width", "height"))
-        return meshes.beam(L, W, H, cells=meshes.cells_for_tet_count(target, aspect=(L, W, H)))
+        L, W, H = (_length(_require(spec, k, "mesh"), f"mesh.{k}") for k in ("length", "width", "height"))
+        return meshes.beam(L, W, H, cells=_cells(target, aspect=(L, W, H)))
     if kind == "box":
         _mapping(spec, "mesh", {"type", "size", "origin", "remove", "grading"})
         size = _vector3(_require(spec, "size", "mesh"), "mesh.size")
         if np.any(size <= 0):
             raise SceneError(f"mesh.size must be positive, got {size.tolist()}")
-        origin = _vector3(spec.get("origin", [0, 0, 0]), "mesh.origin")
-        cells = meshes.cells_for_tet_count(target, aspect=tuple(size))
+        for i in range(3):
+            _length(size[i], f"mesh.size[{i}]")
+        origin = _point(spec.get("origin", [0, 0, 0]), "mesh.origin")
+        cells = _cells(target, aspect=tuple(size))
         if "grading" in spec:
             # Cells shrink towards a focus point (where a tool touches), growing `ratio`-fold outwards.
             g = _mapping(spec["grading"], "mesh.grading", {"focus", "ratio"})
             focus = _vector3(_require(g, "focus", "mesh.grading"), "mesh.grading.focus")
-            ratio = _number(g.get("ratio", 4.0), "mesh.grading.ratio", minimum=1.0)
+            ratio = _number(g.get("ratio", 4.0), "mesh.grading.ratio", minimum=1.0, maximum=1.0e6)
             axes = [meshes.graded_axis(origin[i], origin[i] + size[i], cells[i], focus[i], ratio) for i in range(3)]
             box = meshes.tensor_box(*axes)
         else:
@@ -223,21 +316,79 @@ def _build_mesh(spec: dict, target: int, base: Path) -> meshes.TetMesh:
         return _remove_tets(box, spec.get("remove", []))
     if kind == "sphere":
         _mapping(spec, "mesh", {"type", "radius", "center"})
-        r = _number(_require(spec, "radius", "mesh"), "mesh.radius", positive=True)
-        center = _vector3(spec.get("center", [0, 0, 0]), "mesh.center")
-        cells = meshes.cells_for_tet_count(target, fill=math.pi / 6.0)[0]
+        r = _length(_require(spec, "radius", "mesh"), "mesh.radius")
+        center = _point(spec.get("center", [0, 0, 0]), "mesh.center")
+        cells = _cells(target, fill=math.pi / 6.0)[0]
         return meshes.sphere(r, max(cells, 2), center)
-    if kind == "file":
-        _mapping(spec, "mesh", {"type", "path", "cells_across"})
-        path = Path(str(_require(spec, "path", "mesh")))
-        path = (base / path) if not path.is_absolute() else path
-        if path.suffix.lower() in meshes.SURFACE_EXTENSIONS:
+    # kind == "file"
+    _mapping(spec, "mesh", {"type", "path", "cells_across"})
+    raw = _require(spec, "path", "mesh")
+    surface = isinstance(raw, str) and Path(raw).suffix.lower() in meshes.SURFACE_EXTENSIONS
+    if "cells_across" in spec and not surface:
+        raise SceneError(f"mesh.cells_across applies to surface files ({', '.join(sorted(meshes.SURFACE_EXTENSIONS))}) only")
+    path = _mesh_path(raw, base)
+    try:
+        if surface:
             cells = spec.get("cells_across")
             if cells is None:
-                cells = meshes.cells_for_tet_count(target, fill=0.5)[0]
-            return meshes.from_surface(path, cells_across=_number(cells, "mesh.cells_across", integer=True, minimum=2))
-        return meshes.load(path)
-    raise SceneError(f"mesh.type is {kind!r}; allowed: beam, box, sphere, file")
+                cells = _cells(target, fill=0.5)[0]
+            cells = _number(cells, "mesh.cells_across", integer=True, minimum=2, maximum=MAX_CELLS_ACROSS)
+            return meshes.from_surface(path, cells_across=cells)
+        mesh = meshes.load(path)
+    except SceneError:
+        raise
+    except GfemError as exc:
+        raise SceneError(f"mesh.path {raw!r}: {exc}") from None
+    return mesh
+
+
+def allowed_mesh_folders(base: Path | None = None) -> list[Path]:
+    """The folders a scene's mesh files may come from: the scene file's own folder `base`
+    (with its subfolders) and each folder of $GFEM_DATA_PATH, all resolved."""
+    folders = [] if base is None else [Path(base).resolve()]
+    for entry in os.environ.get(DATA_PATH_ENV, "").split(os.pathsep):
+        if entry.strip():
+            try:
+                folders.append(Path(entry).expanduser().resolve())
+            except (OSError, RuntimeError, ValueError):
+                continue  # an unusable entry allows nothing
+    return list(dict.fromkeys(folders))
+
+
+def _inside(path: Path, folders: list[Path]) -> bool:
+    return any(path == folder or path.is_relative_to(folder) for folder in folders)
+
+
+def _mesh_path(raw, base: Path) -> Path:
+    """The mesh file `raw` names (see the module docstring), as found in an allowed folder but
+    not resolved; SceneError if it resolves outside the allowed folders or is not there."""
+    if not isinstance(raw, str) or not raw.strip():
+        raise SceneError(f"mesh.path must be a non-empty string (a file path), got {_show(raw)}")
+    if "\0" in raw:
+        raise SceneError(f"mesh.path {_show(raw)} contains a NUL character")
+    folders = allowed_mesh_folders(base)
+    allowed = ", ".join(str(f) for f in folders)
+    given = Path(raw)
+    candidates = [given] if given.is_absolute() else [folder / given for folder in folders]
+    try:
+        for candidate in candidates:
+            resolved = candidate.resolve()
+            if not _inside(resolved, folders):
+                raise SceneError(
+                    f"mesh.path {raw!r} resolves to {resolved}, outside the allowed folders ({allowed}); "
+                    f"keep mesh files in the scene file's folder (or below it) or add their folder to ${DATA_PATH_ENV}")
+            if candidate.suffix.lower() in (".node", ".ele"):  # TetGen: the other half is read too
+                for partner in (candidate.with_suffix(".node"), candidate.with_suffix(".ele")):
+                    partner_resolved = partner.resolve()
+                    if not _inside(partner_resolved, folders):
+                        raise SceneError(
+                            f"mesh.path {raw!r}: {partner.name} resolves to {partner_resolved}, outside the "
+                            f"allowed folders ({allowed})")
+            if resolved.exists():
+                return candidate  # as named: its suffix picks the reader, even through a symlink
+    except (OSError, RuntimeError, ValueError) as exc:  # too long, a symlink loop, ...
+        raise SceneError(f"mesh.path {raw!r} cannot be resolved: {exc}") from None
+    raise SceneError(f"mesh.path {raw!r}: no such file (looked in {allowed})")
 
 
 def _remove_tets(mesh: meshes.TetMesh, selectors) -> meshes.TetMesh:
@@ -271,7 +422,7 @@ def select_nodes(vertices: np.ndarray, selector: dict, where: str = "fixed") -> 
     """
     selector = _mapping(selector, where)
     if len(selector) != 1:
-        raise SceneError(f"{where}: each selector has exactly one kind (box, sphere, slab), got {sorted(selector)}")
+        raise SceneError(f"{where}: each selector has exactly one kind (box, sphere, slab), got {_keys(selector)}")
     (kind, args), = selector.items()
     if kind == "box":
         args = _mapping(args, f"{where}.box", {"min", "max"})
@@ -285,23 +436,42 @@ def select_nodes(vertices: np.ndarray, selector: dict, where: str = "fixed") -> 
         return np.linalg.norm(vertices - c, axis=1) <= r
     if kind == "slab":
         args = _mapping(args, f"{where}.slab", {"axis", "end", "thickness"})
-        axis = _require(args, "axis", f"{where}.slab")
-        if axis not in _AXES:
-            raise SceneError(f"{where}.slab.axis is {axis!r}; allowed: x, y, z")
-        end = args.get("end", "min")
-        if end not in ("min", "max"):
-            raise SceneError(f"{where}.slab.end is {end!r}; allowed: min, max")
+        axis = _string(_require(args, "axis", f"{where}.slab"), f"{where}.slab.axis", tuple(_AXES))
+        end = _string(args.get("end", "min"), f"{where}.slab.end", ("min", "max"))
         t = _number(_require(args, "thickness", f"{where}.slab"), f"{where}.slab.thickness", minimum=0.0)
         coord = vertices[:, _AXES[axis]]
         return coord <= coord.min() + t if end == "min" else coord >= coord.max() - t
-    raise SceneError(f"{where}: selector kind {kind!r}; allowed: box, sphere, slab")
+    raise SceneError(f"{where}: selector kind {_show(kind)}; allowed: box, sphere, slab")
 
 
 # -- loading -----------------------------------------------------------------------------------
 
 
+class _YamlLimit(Exception):
+    """The document breaks a size limit while it is being composed."""
+
+
 class _SceneLoader(yaml.SafeLoader):
-    """yaml.safe_load, but with YAML 1.2 floats: PyYAML alone reads `1.0e8` as a string."""
+    """yaml.safe_load, but with YAML 1.2 floats (PyYAML alone reads `1.0e8` as a string), and
+    composition stopped as soon as the document has too many nodes or nests too deeply (before
+    a large file is parsed to its end or the composer's recursion runs out)."""
+
+    def __init__(self, stream):
+        super().__init__(stream)
+        self._composed = 0
+        self._depth = 0
+
+    def compose_node(self, parent, index):
+        self._composed += 1  # alias references count too
+        if self._composed > MAX_YAML_NODES:
+            raise _YamlLimit(f"more than {MAX_YAML_NODES} YAML nodes")
+        self._depth += 1
+        try:
+            if self._depth > MAX_YAML_DEPTH:
+                raise _YamlLimit(f"YAML nested more than {MAX_YAML_DEPTH} levels deep")
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
 
 
 _SceneLoader.add_implicit_resolver(
@@ -315,32 +485,146 @@ _SceneLoader.add_implicit_resolver(
 )
 
 
+def _check_node_tree(root: yaml.Node, where: str) -> None:
+    """SceneError unless the composed document, aliases expanded, nests at most MAX_YAML_DEPTH
+    levels and holds at most MAX_YAML_NODES nodes. Shared (aliased) nodes are measured once, so
+    a billion-laughs document is refused in time linear in its size, never expanded."""
+    measured: dict[int, tuple[int, int]] = {}  # id(node) -> (expanded node count, height)
+    active: set[int] = set()
+
+    def measure(node: yaml.Node, depth: int) -> tuple[int, int]:
+        key = id(node)
+        if key in measured:
+            size, height = measured[key]
+        elif key in active:
+            raise SceneError(f"scene {where}: a YAML alias refers to a node that contains it (recursive alias)")
+        else:
+            if depth > MAX_YAML_DEPTH:
+                raise SceneError(f"scene {where}: YAML nested more than {MAX_YAML_DEPTH} levels deep")
+            active.add(key)
+            if isinstance(node, yaml.SequenceNode):
+                children = node.value
+            elif isinstance(node, yaml.MappingNode):
+                children = [item for pair in node.value for item in pair]
+            else:
+                children = []
+            size, height = 1, 1
+            for child in children:
+                child_size, child_height = measure(child, depth + 1)
+                size += child_size
+                height = max(height, child_height + 1)
+                if size > MAX_YAML_NODES:
+                    break
+            active.discard(key)
+            measured[key] = size, height
+        if size > MAX_YAML_NODES:
+            raise SceneError(f"scene {where}: more than {MAX_YAML_NODES} YAML nodes once aliases are expanded "
+                             "(a YAML alias bomb?)")
+        if depth + height - 1 > MAX_YAML_DEPTH:
+            raise SceneError(f"scene {where}: YAML nested more than {MAX_YAML_DEPTH} levels deep (aliases expanded)")
+        return size, height
+
+    measure(root, 1)
+
+
+def _parse_yaml(raw: bytes, where: str):
+    """The data of one YAML document, through `_SceneLoader` (a SafeLoader: no Python objects)."""
+    loader = None
+    try:
+        loader = _SceneLoader(raw)  # the reader already checks the encoding and characters
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _check_node_tree(node, where)
+        return loader.construct_document(node)
+    except SceneError:
+        raise
+    except _YamlLimit as exc:
+        raise SceneError(f"scene {where}: {exc}") from None
+    except yaml.constructor.ConstructorError as exc:
+        raise SceneError(f"scene {where} is not valid YAML (only plain data is allowed, no tags building objects): "
+                         f"{exc}") from None
+    except yaml.YAMLError as exc:
+        raise SceneError(f"scene {where} is not valid YAML: {exc}") from None
+    except RecursionError:
+        raise SceneError(f"scene {where} is not valid YAML: nested more than {MAX_YAML_DEPTH} levels deep") from None
+    except Exception as exc:  # a value the safe constructors reject otherwise (e.g. a bad !!timestamp)
+        raise SceneError(f"scene {where} is not valid YAML: {type(exc).__name__}: {exc}") from None
+    finally:
+        if loader is not None:
+            loader.dispose()
+
+
 def _read_yaml(name_or_path) -> tuple[dict, Path]:
     path = Path(str(name_or_path))
+    where = repr(str(name_or_path))
     if path.suffix in (".yaml", ".yml"):
-        if not path.is_file():
-            raise SceneError(f"scene file {str(path)!r} does not exist")
-        text, base = path.read_text(), path.resolve().parent
+        try:
+            if not path.is_file():
+                raise SceneError(f"scene file {str(path)!r} does not exist")
+            size = path.stat().st_size
+            if size > MAX_SCENE_BYTES:
+                raise SceneError(f"scene file {str(path)!r} is {size} bytes; at most {MAX_SCENE_BYTES} are read")
+            with open(path, "rb") as f:
+                raw = f.read(MAX_SCENE_BYTES + 1)  # the file may have grown since stat
+            base = path.resolve().parent
+        except (OSError, RuntimeError, ValueError) as exc:
+            raise SceneError(f"scene file {str(path)!r} could not be read: {exc}") from None
+        if len(raw) > MAX_SCENE_BYTES:
+            raise SceneError(f"scene file {str(path)!r} is larger than {MAX_SCENE_BYTES} bytes")
     else:
         if str(name_or_path) not in BUILTIN_SCENES:
             raise SceneError(f"unknown scene {str(name_or_path)!r}; built-in scenes: {', '.join(BUILTIN_SCENES)} (or a .yaml path)")
         res = resources.files("gfem_sim.scenes") / f"{name_or_path}.yaml"
-        text, base = res.read_text(), Path(str(res)).parent
-    try:
-        data = yaml.load(text, Loader=_SceneLoader)  # a SafeLoader: data only, no objects
-    except yaml.YAMLError as exc:
-        raise SceneError(f"scene {str(name_or_path)!r} is not valid YAML: {exc}") from None
+        raw, base = res.read_bytes(), Path(str(res)).parent
+    data = _parse_yaml(raw, where)
     if not isinstance(data, dict):
-        raise SceneError(f"scene {str(name_or_path)!r} must be a YAML mapping at the top level")
+        raise SceneError(f"scene {where} must be a YAML mapping at the top level")
     return data, base
 
 
+_SOLVER_FIELD_CHECKS = {
+    "name": lambda v: _string(v, "solver.name", tuple(_SOLVER_OPTIONS)),
+    "grid": lambda v: _string(v, "solver.grid"),
+    "preset": lambda v: _string(v, "solver.preset", tuple(PRESETS)),
+    "smoother": lambda v: _string(v, "solver.smoother", tuple(SMOOTHERS)),
+    "coarse_solver": lambda v: _string(v, "solver.coarse_solver", tuple(COARSE_SOLVERS)),
+    "pre_sweeps": lambda v: _number(v, "solver.pre_sweeps", integer=True, minimum=0),
+    "post_sweeps": lambda v: _number(v, "solver.post_sweeps", integer=True, minimum=0),
+    "coarse_iterations": lambda v: _number(v, "solver.coarse_iterations", integer=True, minimum=1),
+    "cycles": lambda v: _number(v, "solver.cycles", integer=True, minimum=1),
+    "newton_iterations": lambda v: _number(v, "solver.newton_iterations", integer=True, minimum=1),
+    "iterations": lambda v: _number(v, "solver.iterations", integer=True, minimum=1),
+    "sweeps": lambda v: _number(v, "solver.sweeps", integer=True, minimum=1),
+    "tol": lambda v: _number(v, "solver.tol", minimum=0.0),
+}
+
+
+def _solver_spec(value) -> dict:
+    solver = dict(_mapping(value, "solver"))
+    solver_name = _SOLVER_FIELD_CHECKS["name"](solver.get("name", "multigrid"))
+    _mapping(solver, "solver", _SOLVER_OPTIONS[solver_name] | {"name"})
+    for key, value in solver.items():
+        _SOLVER_FIELD_CHECKS[key](value)
+    return solver
+
+
 def load_scene(name_or_path, resolution=None) -> Scene:
-    """Load a built-in scene by name or a scene YAML file; `resolution` overrides the file's."""
+    """Load a built-in scene by name or a scene YAML file; `resolution` overrides the file's.
+
+    Raises SceneError (or MaterialError, for `material.*`; both GfemError) naming the field for
+    anything missing, mistyped, out of range or outside the allowed folders.
+    """
     data, base = _read_yaml(name_or_path)
     _mapping(data, "scene", _TOP_KEYS)
-    name = str(data.get("name", Path(str(name_or_path)).stem))
-    target = _resolution(resolution if resolution is not None else data.get("resolution", "5k"))
+    name = data.get("name", Path(str(name_or_path)).stem)
+    if isinstance(name, (int, float)) and not isinstance(name, bool):
+        name = str(name)
+    name = _string(name, "name")
+    if "description" in data:
+        _string(data["description"], "description")
+    file_target = _resolution(data.get("resolution", "5k"))
+    target = file_target if resolution is None else _resolution(resolution, "resolution (argument)")
     mesh_spec = _mapping(_require(data, "mesh", "scene"), "mesh")
     try:
         mesh = _build_mesh(mesh_spec, target, base)
@@ -355,19 +639,20 @@ def load_scene(name_or_path, resolution=None) -> Scene:
 
     fixed = data.get("fixed", [])
     if not isinstance(fixed, list):
-        raise SceneError("fixed must be a list of region selectors")
+        raise SceneError(f"fixed must be a list of region selectors, got {type(fixed).__name__}")
     constrained = np.zeros((mesh.node_count, 3), bool)
     for i, selector in enumerate(fixed):
         selector = dict(_mapping(selector, f"fixed[{i}]"))
         components = selector.pop("components", ["x", "y", "z"])
-        if not isinstance(components, list) or not components or not set(components) <= set(_AXES):
-            raise SceneError(f"fixed[{i}].components must be a non-empty list drawn from x, y, z, got {components!r}")
+        if (not isinstance(components, list) or not components
+                or not all(isinstance(c, str) and c in _AXES for c in components)):
+            raise SceneError(f"fixed[{i}].components must be a non-empty list drawn from x, y, z, got {_show(components)}")
         nodes = select_nodes(mesh.vertices, selector, f"fixed[{i}]")
         for c in components:
             constrained[nodes, _AXES[c]] = True
     moving = data.get("moving", [])
     if not isinstance(moving, list):
-        raise SceneError("moving must be a list of {region: selector, velocity: [vx, vy, vz]}")
+        raise SceneError(f"moving must be a list of {{region: selector, velocity: [vx, vy, vz]}}, got {type(moving).__name__}")
     velocity = np.zeros((mesh.node_count, 3))
     for i, item in enumerate(moving):
         item = _mapping(item, f"moving[{i}]", {"region", "velocity"})
@@ -384,14 +669,10 @@ def load_scene(name_or_path, resolution=None) -> Scene:
     gravity = _vector3(data.get("gravity", [0.0, 0.0, -9.81]), "gravity")
     dt = _number(data.get("dt", 0.01), "dt", positive=True)
     steps = _number(data.get("steps", 100), "steps", integer=True, minimum=0)
-    solver = dict(_mapping(data.get("solver", {"name": "multigrid"}), "solver"))
-    solver_name = solver.get("name", "multigrid")
-    if solver_name not in _SOLVER_OPTIONS:
-        raise SceneError(f"solver.name is {solver_name!r}; allowed: {', '.join(_SOLVER_OPTIONS)}")
-    _mapping(solver, "solver", _SOLVER_OPTIONS[solver_name] | {"name"})
+    solver = _solver_spec(data.get("solver", {"name": "multigrid"}))
     metrics = data.get("metrics", [])
-    if not isinstance(metrics, list) or not set(metrics) <= _METRICS:
-        raise SceneError(f"metrics must be a list drawn from {sorted(_METRICS)}, got {metrics!r}")
+    if not isinstance(metrics, list) or not all(isinstance(m, str) and m in _METRICS for m in metrics):
+        raise SceneError(f"metrics must be a list drawn from {sorted(_METRICS)}, got {_show(metrics)}")
     if constrained.all():
         raise SceneError("fixed/moving regions hold every node: nothing left to simulate")
     return Scene(name, mesh, material, constrained.all(axis=1), gravity, dt, steps, solver, list(metrics), target, data,
@@ -402,10 +683,10 @@ def load_scene(name_or_path, resolution=None) -> Scene:
 def _tools(spec, mesh, material) -> list:
     """Scripted tools. stiffness: kappa [N/m^3] or "auto" = 100 E / h (h: mean edge length), which
     keeps the penetration two orders below the elastic deformation over one element."""
-    from .contact import Tool
+    from .contact import TOOL_SHAPES, Tool
 
     if not isinstance(spec, list):
-        raise SceneError("tools must be a list")
+        raise SceneError(f"tools must be a list, got {type(spec).__name__}")
     edges = mesh.edges
     h = float(np.linalg.norm(mesh.vertices[edges[:, 1]] - mesh.vertices[edges[:, 0]], axis=1).mean())
     tools = []
@@ -416,9 +697,10 @@ def _tools(spec, mesh, material) -> list:
         kappa = 100.0 * material.youngs_modulus / h if stiffness == "auto" else _number(stiffness, f"{where}.stiffness", positive=True)
         orientation = t.get("orientation", [0.0, 0.0, 0.0, 1.0])
         if not isinstance(orientation, list) or len(orientation) != 4:
-            raise SceneError(f"{where}.orientation must be a quaternion [x, y, z, w]")
+            raise SceneError(f"{where}.orientation must be a quaternion [x, y, z, w], got {_show(orientation)}")
+        shape = _string(t.get("shape", "sphere"), f"{where}.shape", tuple(TOOL_SHAPES))
         try:
-            tool = Tool(shape=t.get("shape", "sphere"), radius=_number(_require(t, "radius", where), f"{where}.radius", positive=True),
+            tool = Tool(shape=shape, radius=_number(_require(t, "radius", where), f"{where}.radius", positive=True),
                         half_length=_number(t.get("half_length", 0.0), f"{where}.half_length", minimum=0.0), stiffness=kappa,
                         position=_vector3(_require(t, "position", where), f"{where}.position"),
                         orientation=np.array([_number(v, f"{where}.orientation[{k}]") for k, v in enumerate(orientation)]))
@@ -434,12 +716,12 @@ def _probes(spec, vertices) -> dict:
     spec = _mapping(spec, "probes")
     probes = {}
     for name, p in spec.items():
+        if not isinstance(name, str):
+            raise SceneError(f"probes: probe names must be strings, got {_show(name)}")
         where = f"probes.{name}"
         p = _mapping(p, where, {"kind", "nodes", "a", "b", "axis"})
-        kind = _require(p, "kind", where)
-        axis = _require(p, "axis", where)
-        if axis not in _AXES:
-            raise SceneError(f"{where}.axis is {axis!r}; allowed: x, y, z")
+        kind = _string(_require(p, "kind", where), f"{where}.kind", ("force", "distance"))
+        axis = _string(_require(p, "axis", where), f"{where}.axis", tuple(_AXES))
         if kind == "force":
             nodes = select_nodes(vertices, _require(p, "nodes", where), f"{where}.nodes")
             if not nodes.any():

@@ -202,13 +202,17 @@ def test_charpy_splits_into_two_pieces_with_a_load_cmod_curve(tmp_path):
     out = _gfem("run", "charpy", "--json", "--device", "cpu", "--csv", str(csv))
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout)
-    assert result["pieces"] == 2, result
     assert result["damaged_edges"] > 0 and result["step_ms_median"] > 0
     data = np.genfromtxt(csv, delimiter=",", names=True)
-    load, cmod = data["tool0_fz_n"], data["cmod_m"]
+    # The bar splits into two. (Afterwards the freed halves whip about on their clamps and may
+    # break there too: when depends on rounding, so the end state is not the check.)
+    split = np.flatnonzero(data["pieces"] >= 2)
+    assert split.size, "the bar never split"
+    assert data["pieces"][split[0]] == 2, data["pieces"][split[0]]
+    load, cmod = data["tool0_fz_n"][: split[0] + 1], data["cmod_m"][: split[0] + 1]
     peak = int(np.argmax(load))
     assert load[peak] > 0 and 0 < peak < len(load) - 1
-    assert load[-1] < 0.05 * load[peak]  # the load drops once the bar has split
+    assert load[-1] < 0.05 * load[peak]  # the load has dropped when the bar splits
     assert cmod[-1] > 10 * cmod[peak // 2]  # the crack mouth opens
 
 
