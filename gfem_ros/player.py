@@ -39,15 +39,19 @@ def play(path, rate: float = 1.0, topics=None, progress: bool = True) -> dict:
     rclpy.init()
     node = rclpy.create_node("gfem_player")
     publishers, sent = {}, 0
+    for topic, meta in info["topics"].items():  # all up front, so discovery happens before playing
+        if wanted(topic):
+            reliability = ReliabilityPolicy.BEST_EFFORT if topic.endswith("measured_cp") else ReliabilityPolicy.RELIABLE
+            publishers[topic] = node.create_publisher(message_class(meta["type"]), topic, QoSProfile(depth=100, reliability=reliability))
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and not all(p.get_subscription_count() for p in publishers.values()):
+        time.sleep(0.05)  # a subscriber that shows up later still gets the rest of the session
+    time.sleep(0.2)
     try:
         start_wall, start_log, log_ns, last_report = None, None, None, time.monotonic()
         for topic, type_name, log_ns, data in read_messages(path):
             if not wanted(topic):
                 continue
-            if topic not in publishers:
-                reliability = ReliabilityPolicy.BEST_EFFORT if topic.endswith("measured_cp") else ReliabilityPolicy.RELIABLE
-                publishers[topic] = node.create_publisher(message_class(type_name), topic, QoSProfile(depth=10, reliability=reliability))
-                time.sleep(0.5 if len(publishers) == 1 else 0.0)  # let subscribers discover us first
             if start_wall is None:
                 start_wall, start_log = time.monotonic(), log_ns
             delay = start_wall + (log_ns - start_log) * 1e-9 / rate - time.monotonic()

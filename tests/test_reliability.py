@@ -137,13 +137,15 @@ def test_node_refuses_bad_poses_and_cut_lines_over_the_middleware(ros):
             dev.pose_pub.publish(msg)
             time.sleep(0.15)  # depth 1: one at a time
 
-        send(pose([0.0, 0.0, 0.007]))  # a good one first: the jump and order checks need a last pose
+        first = clock.now().to_msg()
+        send(pose([0.0, 0.0, 0.007], stamp=first))  # a good one first: the jump and order checks need a last pose
         wait_for(lambda: node.stats["poses_received"] == 1, 10, "the first pose")
+        soon = adapt.pose_stamped_msg([0, 0, 0], Q, first.sec + 1e-9 * first.nanosec + 1e-3).header.stamp  # 1 ms later
         future = clock.now().to_msg()
         future.sec += 10
         bad = [pose([0.0, 0.0, 0.007], frame="camera"), pose([0.0, 0.0, 0.007], stamp=future),
                pose([0.0, 0.0, 0.007], stamp=adapt.pose_stamped_msg([0, 0, 0], Q, 1.0).header.stamp),  # older
-               pose([2.0, 0.0, 0.0]), pose([0.04, 0.0, 0.007]), pose([0.0, 0.0, 0.007], q=[0.0, 0.0, 0.0, 0.0])]
+               pose([2.0, 0.0, 0.0]), pose([0.04, 0.0, 0.007], stamp=soon), pose([0.0, 0.0, 0.007], q=[0.0, 0.0, 0.0, 0.0])]
         for msg in bad:
             send(msg)
         wait_for(lambda: node.stats["poses_rejected"] == len(bad), 10, f"{len(bad)} rejections, got {node.stats}")
