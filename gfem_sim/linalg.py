@@ -7,9 +7,11 @@ Every kernel is declared for both block sizes up front, so nothing compiles mid-
 
 from __future__ import annotations
 
+import weakref
 from typing import Any
 
 import numpy as np
+
 import warp as wp
 
 __all__ = [
@@ -341,7 +343,7 @@ CHUNK12 = 8
 
 
 @wp.kernel
-def _cg12_residual(task_row: wp.array(dtype=wp.int32), task_start: wp.array(dtype=wp.int32), task_end: wp.array(dtype=wp.int32),
+def _rows12_matvec(task_row: wp.array(dtype=wp.int32), task_start: wp.array(dtype=wp.int32), task_end: wp.array(dtype=wp.int32),
                    columns: wp.array(dtype=wp.int32), values: wp.array3d(dtype=wp.float64), x: wp.array2d(dtype=wp.float64),
                    ax: wp.array2d(dtype=wp.float64)):
     t, r = wp.tid()
@@ -357,7 +359,7 @@ def _cg12_residual(task_row: wp.array(dtype=wp.int32), task_start: wp.array(dtyp
 def _cg12_start(dinv: wp.array3d(dtype=wp.float64), b: wp.array2d(dtype=wp.float64), ax: wp.array2d(dtype=wp.float64),
                 r_out: wp.array2d(dtype=wp.float64), z: wp.array2d(dtype=wp.float64), p: wp.array2d(dtype=wp.float64),
                 rz_rows: wp.array2d(dtype=wp.float64)):
-    # r = b - A x (A x summed by _cg12_residual), z = M r, p = 0, rz_rows[0, i] = r_i . z_i
+    # r = b - A x (A x summed by _rows12_matvec), z = M r, p = 0, rz_rows[0, i] = r_i . z_i
     i, r = wp.tid()
     zr = wp.float64(0.0)
     for s in range(12):
@@ -440,20 +442,22 @@ def _rows12_residual(b: wp.array2d(dtype=wp.float64), ax: wp.array2d(dtype=wp.fl
     r_out[i, r] = b[i, r] - ax[i, r]
 
 
-_ROW_TASKS = {}
 _SCRATCH = {}
+_ROW_TASKS = weakref.WeakKeyDictionary()
 
 
 def _row_tasks(A):
-    """(owner, start, end, first) of A's block rows cut into chunks of CHUNK12 blocks (cached by
-    pattern: coarse patterns are built once)."""
-    key = (A.offsets.ptr, A.nrow, str(A.device))
-    if key not in _ROW_TASKS:
+    """(owner, start, end, first) of A's block rows cut into chunks of CHUNK12 blocks, cached per
+    matrix object: its pattern is fixed once built (a handle rebuild makes a new matrix, which
+    may reuse the old one's memory, so a cache keyed by address would go stale)."""
+    tasks = _ROW_TASKS.get(A)
+    if tasks is None:
         offsets = A.offsets.numpy()[: A.nrow + 1]
         owner, start, end = chunk_ranges(offsets, CHUNK12)
         first = (start == offsets[owner]).astype(np.int32)
-        _ROW_TASKS[key] = tuple(wp.array(a, dtype=wp.int32, device=A.device) for a in (owner, start, end, first))
-    return _ROW_TASKS[key]
+        tasks = tuple(wp.array(a, dtype=wp.int32, device=A.device) for a in (owner, start, end, first))
+        _ROW_TASKS[A] = tasks
+    return tasks
 
 
 def _apply12(A, x: wp.array) -> wp.array:
@@ -464,7 +468,7 @@ def _apply12(A, x: wp.array) -> wp.array:
     ax = _SCRATCH[key]
     owner, start, end, _ = _row_tasks(A)
     ax.zero_()
-    wp.launch(_cg12_residual, dim=(owner.shape[0], 12), inputs=[owner, start, end, A.columns, A.values.view(wp.float64), x.view(wp.float64)],
+    wp.launch(_rows12_matvec, dim=(owner.shape[0], 12), inputs=[owner, start, end, A.columns, A.values.view(wp.float64), x.view(wp.float64)],
               outputs=[ax], device=A.device)
     return ax
 
@@ -481,35 +485,23 @@ class RowParallelCG12:
         self.iterations, self.n = iterations, n
         z2 = lambda: wp.zeros((n, 12), dtype=wp.float64, device=device)  # noqa: E731
         self.r = [z2(), z2()]
-        self.z, self.ax = z2(), z2()
+        self.z = z2()
         self.p = [z2(), z2()]
         self.ap = [z2(), z2()]
         self.rz_rows = wp.zeros((iterations + 1, n), dtype=wp.float64, device=device)
         self.pap_rows = wp.zeros((iterations, n), dtype=wp.float64, device=device)
-        self._tasks = None
-
-    def _tasks_of(self, A):
-        key = A.offsets.ptr
-        if self._tasks is None or self._tasks[0] != key:
-            offsets = A.offsets.numpy()[: A.nrow + 1]
-            owner, start, end = chunk_ranges(offsets, CHUNK12)
-            first = (start == offsets[owner]).astype(np.int32)
-            dev = A.device
-            self._tasks = (key, *(wp.array(a, dtype=wp.int32, device=dev) for a in (owner, start, end, first)))
-        return self._tasks[1:]
 
     def solve(self, A, dinv, b, x) -> None:
         n, dev = A.nrow, A.device
-        owner, start, end, first = self._tasks_of(A)
+        owner, start, end, first = _row_tasks(A)
         tasks = owner.shape[0]
         values = A.values.view(wp.float64)
         D, b2, x2 = dinv.view(wp.float64), b.view(wp.float64), x.view(wp.float64)
         self.rz_rows.zero_()
         self.pap_rows.zero_()
-        self.ax.zero_()
         self.ap[0].zero_()
-        wp.launch(_cg12_residual, dim=(tasks, 12), inputs=[owner, start, end, A.columns, values, x2], outputs=[self.ax], device=dev)
-        wp.launch(_cg12_start, dim=(n, 12), inputs=[D, b2, self.ax], outputs=[self.r[0], self.z, self.p[0], self.rz_rows], device=dev)
+        ax = _apply12(A, x)
+        wp.launch(_cg12_start, dim=(n, 12), inputs=[D, b2, ax], outputs=[self.r[0], self.z, self.p[0], self.rz_rows], device=dev)
         for it in range(self.iterations):
             p_old, p_new = self.p[it % 2], self.p[(it + 1) % 2]
             ap, ap_next = self.ap[it % 2], self.ap[(it + 1) % 2]
