@@ -42,7 +42,6 @@ import msg_adapters as adapt
 from gfem_sim.contact import quaternion_to_matrix
 from gfem_sim.errors import GfemError
 from gfem_sim.haptics import HapticModel
-from gfem_sim.simulation import Simulation, device_tool
 
 from . import parameters
 from .input_checks import PoseGate, check_cut_line
@@ -70,14 +69,8 @@ class GfemNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         device = gfem_sim.init(p["device"])
-        resolution = int(p["resolution"]) if str(p["resolution"]).isdigit() else str(p["resolution"])
-        scene = gfem_sim.load_scene(p["scene"], resolution=resolution)
-        self.sim = Simulation(
-            scene, device, tool=device_tool(scene, p["tool_shape"], p["tool_radius"], p["contact_smoothing"]),
-            solver_overrides={"grid": p["grid"] or None, "newton_iterations": p["newton_iterations"]},
-            cut_direction=p["cut_direction"], cut_depth=p["cut_depth"], stiffness_every=p["stiffness_every"],
-            dt=1.0 / p["rate_hz"],  # real time: each step advances the wall time it is given
-        )
+        self.sim = parameters.simulation(p, device)
+        scene = self.sim.scene
         gfem_sim.device.prepare_kernels(device)
         self.haptic = HapticModel(max_force=p["max_force"])
         self.bounds = self.sim.scene.mesh.bounds

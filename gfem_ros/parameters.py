@@ -90,3 +90,21 @@ def check(name: str, value) -> str | None:
     if name.endswith("_frame") and not str(value).strip():
         return f"{name} must not be empty"
     return None
+
+
+def simulation(params: dict, device):
+    """The `gfem_sim.simulation.Simulation` these node parameters describe, on `device` (the node
+    and `gfem replay` build the same one). dt = 1 / rate_hz: each step advances the wall time it
+    is given."""
+    import gfem_sim
+    from gfem_sim.simulation import Simulation, device_tool
+
+    p = params
+    resolution = int(p["resolution"]) if str(p["resolution"]).isdigit() else str(p["resolution"])
+    scene = gfem_sim.load_scene(p["scene"], resolution=resolution)
+    return Simulation(
+        scene, device, tool=device_tool(scene, p["tool_shape"], p["tool_radius"], p["contact_smoothing"]),
+        solver_overrides={"grid": p["grid"] or None, "newton_iterations": p["newton_iterations"]},
+        cut_direction=p["cut_direction"], cut_depth=p["cut_depth"], stiffness_every=p["stiffness_every"],
+        dt=1.0 / p["rate_hz"],
+    )

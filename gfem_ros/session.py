@@ -196,25 +196,19 @@ def replay(path, device: str = "cpu", progress: bool = True) -> dict:
     the step that preceded it in the file) and whether each recorded topology was reproduced.
     """
     import gfem_sim
-    from gfem_sim.simulation import Simulation, device_tool
     from rclpy.serialization import deserialize_message
     from geometry_msgs.msg import PolygonStamped, PoseStamped, WrenchStamped
 
     import ast
 
+    from . import parameters
     from .recording import read_messages, read_metadata, summary
 
     run = read_metadata(path).get(RUN_METADATA)
     if run is not None:
         return _replay_run(path, {k: ast.literal_eval(v) for k, v in run.items()}, device)
-    p = session_parameters(path)
     dev = gfem_sim.init(device)
-    resolution = int(p["resolution"]) if str(p["resolution"]).isdigit() else str(p["resolution"])
-    scene = gfem_sim.load_scene(p["scene"], resolution=resolution)
-    sim = Simulation(scene, dev, tool=device_tool(scene, p["tool_shape"], p["tool_radius"], p["contact_smoothing"]),
-                     solver_overrides={"grid": p["grid"] or None, "newton_iterations": p["newton_iterations"]},
-                     cut_direction=p["cut_direction"], cut_depth=p["cut_depth"], stiffness_every=p["stiffness_every"],
-                     dt=1.0 / p["rate_hz"])
+    sim = parameters.simulation(session_parameters(path), dev)
     total = summary(path)["message_count"]
     wrench_dev, force_max, vertex_dev, frames, steps, topologies, topology_ok = 0.0, 0.0, 0.0, 0, 0, 0, True
     pending_cuts = []

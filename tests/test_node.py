@@ -6,7 +6,6 @@ Rates are asserted with margins for a shared 2-core CI machine (stated at each a
 """
 
 import json
-import os
 import subprocess
 import sys
 import threading
@@ -18,26 +17,6 @@ import pytest
 import msg_adapters as adapt
 
 SCENE = ["scene:=block", "resolution:=1000", "rate_hz:=50.0"]
-
-
-@pytest.fixture
-def ros_env(monkeypatch):
-    # A domain of its own for each test run, localhost only: parallel CI jobs never cross-talk.
-    # Within 1..101: higher ids put Fast DDS's ports into Linux's ephemeral range, where
-    # discovery between processes silently fails (ROS 2 docs, "The ROS_DOMAIN_ID").
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv("AMENT_PREFIX_PATH", sys.prefix)
-    return dict(os.environ)
-
-
-@pytest.fixture
-def ros(ros_env):
-    import rclpy
-
-    rclpy.init()
-    yield rclpy
-    rclpy.try_shutdown()
 
 
 class Spinner:
@@ -65,16 +44,22 @@ def wait_for(predicate, timeout, what):
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
-@pytest.fixture
-def gfem(ros):
+def start_node(ros, **params):
+    """A GfemNode on the SCENE set-up (plus `params`), started and spinning: (node, spinner)."""
     from rclpy.parameter import Parameter
 
     from gfem_ros.node import GfemNode
 
-    node = GfemNode(parameter_overrides=[Parameter(k, value=(float(v) if k == "rate_hz" else v))
-                                         for k, v in (s.split(":=") for s in SCENE)])
+    values = {k: (float(v) if k == "rate_hz" else v) for k, v in (s.split(":=") for s in SCENE)}
+    values.update(params)
+    node = GfemNode(parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
     node.start()
-    spinner = Spinner(node)
+    return node, Spinner(node)
+
+
+@pytest.fixture
+def gfem(ros):
+    node, spinner = start_node(ros)
     yield node
     spinner.shutdown()
     node.destroy_node()

@@ -6,7 +6,6 @@ the real middleware; a full disk under a recording node; a missing GPU.
 
 import errno
 import os
-import sys
 import time
 
 import numpy as np
@@ -14,7 +13,7 @@ import pytest
 
 import msg_adapters as adapt
 from gfem_ros.input_checks import PoseGate, check_cut_line
-from test_node import SCENE, Device, Spinner, wait_for
+from test_node import Device, start_node, wait_for
 
 BOUNDS = (np.array([-0.05, -0.05, -0.1]), np.array([0.05, 0.05, 0.0]))
 Q = [0.0, 0.0, 0.0, 1.0]
@@ -92,39 +91,10 @@ def test_a_diverging_solver_is_rolled_back_and_retaken(device):
     assert np.linalg.norm(forces[-1]) < 3.0 * np.linalg.norm(reference[-1]) + 0.1
 
 
-@pytest.fixture
-def ros_env(monkeypatch):
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(1 + (os.getpid() + 25) % 100))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv("AMENT_PREFIX_PATH", sys.prefix)
-    return dict(os.environ)
-
-
-@pytest.fixture
-def ros(ros_env):
-    import rclpy
-
-    rclpy.init()
-    yield rclpy
-    rclpy.try_shutdown()
-
-
-def _node(ros, **params):
-    from rclpy.parameter import Parameter
-
-    from gfem_ros.node import GfemNode
-
-    values = {k: (float(v) if k == "rate_hz" else v) for k, v in (s.split(":=") for s in SCENE)}
-    values.update(params)
-    node = GfemNode(parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
-    node.start()
-    return node, Spinner(node)
-
-
 def test_node_refuses_bad_poses_and_cut_lines_over_the_middleware(ros):
     from rclpy.parameter import Parameter
 
-    node, spinner = _node(ros)
+    node, spinner = start_node(ros)
     dev = Device(ros, depth=-0.002, stream=False)
     try:
         wait_for(lambda: dev.pose_pub.get_subscription_count() > 0 and dev.wrenches, 30, "discovery")
@@ -179,7 +149,7 @@ def test_node_never_renders_a_diverged_step(ros, tmp_path):
     scene["solver"].update({k: v for k, v in DIVERGING.items() if k != "newton_iterations"})
     path = tmp_path / "diverging_block.yaml"
     path.write_text(yaml.safe_dump(scene))
-    node, spinner = _node(ros, scene=str(path), newton_iterations=1, contact_smoothing=0.05)
+    node, spinner = start_node(ros, scene=str(path), newton_iterations=1, contact_smoothing=0.05)
     dev = Device(ros, depth=0.004)
     try:
         wait_for(lambda: node.stats["rollbacks"] > 0, 60, "a rollback")
@@ -217,7 +187,7 @@ def test_a_full_disk_stops_the_recording_not_the_node(ros, tmp_path, monkeypatch
         monkeypatch.setattr(recording, "_open_output", lambda path: open("/dev/full", "wb"))
     else:
         monkeypatch.setattr(recording, "_open_output", lambda path: FillingDisk(path, budget))
-    node, spinner = _node(ros, record=str(tmp_path / "session.mcap"))
+    node, spinner = start_node(ros, record=str(tmp_path / "session.mcap"))
     dev = Device(ros, depth=0.001)
     try:
         wait_for(lambda: node.diagnostics().get("recording_error"), 30, "the recording error")
@@ -238,7 +208,7 @@ def test_an_existing_recording_is_never_overwritten(ros, tmp_path):
     path = tmp_path / "session.mcap"
     path.write_bytes(b"precious")
     with pytest.raises(GfemError, match="does not overwrite"):
-        _node(ros, record=str(path))
+        start_node(ros, record=str(path))
     assert path.read_bytes() == b"precious"
 
 

@@ -1,7 +1,6 @@
 """Sessions end to end: the node records what it publishes, a killed node leaves a readable file,
 the shipped bags replay to what they recorded, Rerun gets every frame, and a bag drives a node."""
 
-import os
 import signal
 import subprocess
 import sys
@@ -12,38 +11,9 @@ import numpy as np
 import pytest
 
 from gfem_ros.recording import read_messages, summary
-from test_node import SCENE, Device, Spinner, wait_for
+from test_node import SCENE, Device, start_node, wait_for
 
 BAGS = sorted(Path(__file__).resolve().parents[1].joinpath("bags").glob("*.mcap"))
-
-
-@pytest.fixture
-def ros_env(monkeypatch):
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(1 + (os.getpid() + 50) % 100))  # not test_node's
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv("AMENT_PREFIX_PATH", sys.prefix)
-    return dict(os.environ)
-
-
-@pytest.fixture
-def ros(ros_env):
-    import rclpy
-
-    rclpy.init()
-    yield rclpy
-    rclpy.try_shutdown()
-
-
-def _node(ros, **params):
-    from rclpy.parameter import Parameter
-
-    from gfem_ros.node import GfemNode
-
-    values = {k: (float(v) if k == "rate_hz" else v) for k, v in (s.split(":=") for s in SCENE)}
-    values.update(params)
-    node = GfemNode(parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
-    node.start()
-    return node, Spinner(node)
 
 
 def test_node_records_what_it_publishes(ros, tmp_path):
@@ -51,7 +21,7 @@ def test_node_records_what_it_publishes(ros, tmp_path):
     from mcap_ros2.decoder import DecoderFactory
 
     path = tmp_path / "session.mcap"
-    node, spinner = _node(ros, record=str(path))
+    node, spinner = start_node(ros, record=str(path))
     dev = Device(ros, depth=0.002)
     try:
         wait_for(lambda: len(dev.points) > 5 and len(dev.wrenches) > 500, 60, "points and wrenches")
@@ -152,7 +122,7 @@ def test_shipped_bag_in_rerun_has_mesh_tool_and_wrench_for_every_frame(tmp_path)
 
 def test_a_bag_drives_a_live_node(ros, ros_env):
     """`gfem play`: the cut bag's device stream and cut line, into a fresh node."""
-    node, spinner = _node(ros, mesh_publish_hz=0.0, marker_hz=0.0)
+    node, spinner = start_node(ros, mesh_publish_hz=0.0, marker_hz=0.0)
     try:
         bag = next(b for b in BAGS if b.stem == "cut")
         player = subprocess.run([sys.executable, "-m", "gfem_sim.cli", "play", str(bag), "--rate", "2.0"],
