@@ -9,7 +9,7 @@ package_name = "gfem"
 setup(
     name=package_name,
     version="0.1.0",
-    packages=["gfem_sim", "gfem_sim.scenes", "gfem_ros", "msg_adapters"],
+    packages=["gfem_sim", "gfem_sim.peers", "gfem_sim.scenes", "gfem_ros", "msg_adapters"],
     package_data={"gfem_sim.scenes": ["*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),

@@ -29,3 +29,8 @@ gfem:
     record: ''  # read-only
     record_layout: file  # read-only
     stiffness_every: 1
+    material: ''  # read-only; ductile: clay-like (dents stay)
+    tool_mode: contact  # contact or brush (grab and drag what the tool touches)
+    brush_reach: 0.0  # read-only; 0: the tool radius
+    anchor_stiffness: 100.0  # read-only
+    export_dir: exports

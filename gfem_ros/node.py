@@ -5,9 +5,14 @@ A thin node: parameters, topics, threads. The physics is `gfem_sim.simulation.Si
     gfem_node --ros-args --params-file config/gfem.yaml -p device:=cuda
     ros2 run gfem gfem_node                       (after a colcon build)
 
+Sculpting and surgery tools: `anchor` (visualization_msgs/Marker, a SPHERE: ADD pins the nodes
+inside it, ADD again with the same id and size moves them along, DELETE / DELETEALL releases),
+the `tool_mode` parameter (brush: the tool grabs and drags the surface it touches) and the
+`~/save` service (std_srvs/Trigger: the tet mesh and the watertight surface into `export_dir`).
+
 Three threads, data flowing one way through two locks:
-  * ROS I/O: a SingleThreadedExecutor (subscriptions, the reset service, parameter changes,
-    /diagnostics). The latest pose wins: it overwrites the previous one, nothing queues.
+  * ROS I/O: a SingleThreadedExecutor (subscriptions, the reset and save services, parameter
+    changes, /diagnostics). The latest pose wins: it overwrites the previous one, nothing queues.
   * simulation: steps at `rate_hz` against the monotonic clock, then hands the new local contact
     model to the haptic loop and publishes the surface (mesh on topology change, points at
     `mesh_publish_hz`, marker at `marker_hz`).
@@ -53,6 +58,8 @@ POSE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, histor
 CUT_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 # Late joiners (RViz, a recorder) get the current topology at once.
 MESH_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Anchor requests all count (pin, move, release), like cut lines.
+ANCHOR_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 
 
 class GfemNode(Node):
@@ -82,13 +89,14 @@ class GfemNode(Node):
         self._record_failed = False
         self._record_error = ""
         self._reset_request = None  # threading.Event the sim thread sets when done
+        self._save_request = None  # (threading.Event, result dict) the sim thread fills between steps
         self._stop = threading.Event()
         self._threads = []
         self.stats = {
             "poses_received": 0, "poses_rejected": 0, "cuts_received": 0, "cuts_rejected": 0, "cut_edges": 0,
             "wrenches_published": 0, "meshes_published": 0, "points_published": 0, "markers_published": 0,
             "non_finite_steps": 0, "resets": 0, "rollbacks": 0, "unrecovered_steps": 0, "cuts_missed": 0,
-            "pose_resettles": 0,
+            "pose_resettles": 0, "anchors_received": 0, "anchors_rejected": 0, "saves": 0,
         }
         self._step_ms = deque(maxlen=1000)
         self._local_ms = deque(maxlen=1000)
@@ -106,7 +114,10 @@ class GfemNode(Node):
         self.points_pub = self.create_publisher(PointCloud2, "surface_points", 2)
         self.marker_pub = self.create_publisher(Marker, "surface_marker", 2)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.anchor_sub = self.create_subscription(Marker, "anchor", self._on_anchor, ANCHOR_QOS)
         self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_service(Trigger, "~/save", self._on_save)
+        self.sim.set_tool_mode(p["tool_mode"])
         self.recorder = None
         if p["record"]:
             self._start_recording(p["record"], p["record_layout"])
@@ -132,8 +143,8 @@ class GfemNode(Node):
             self.get_logger().error(f"recording not started: {e} (the simulation goes on)")
             return
         self._recorded = {}
-        for endpoint, qos in ((self.pose_sub, POSE_QOS), (self.cut_sub, None), (self.wrench_pub, None), (self.mesh_pub, MESH_QOS),
-                              (self.points_pub, None), (self.diag_pub, None)):
+        for endpoint, qos in ((self.pose_sub, POSE_QOS), (self.cut_sub, None), (self.anchor_sub, ANCHOR_QOS), (self.wrench_pub, None),
+                              (self.mesh_pub, MESH_QOS), (self.points_pub, None), (self.diag_pub, None)):
             topic = endpoint.topic_name  # resolved, as ros2 bag records it
             type_name = _type_name(endpoint.msg_type)
             self.recorder.add_topic(topic, type_name, qos or endpoint.qos_profile)
@@ -211,6 +222,41 @@ class GfemNode(Node):
             return
         self.stats["cuts_received"] += 1
 
+    def _on_anchor(self, msg: Marker) -> None:
+        self._record(self.anchor_sub, msg)
+        try:
+            if msg.action == Marker.DELETEALL:
+                self.sim.release()
+            elif msg.action == Marker.DELETE:
+                self.sim.release(msg.id)
+            elif msg.action == Marker.ADD:
+                if msg.type != Marker.SPHERE:
+                    raise GfemError(f"type {msg.type}: an anchor is a SPHERE marker (type {Marker.SPHERE})")
+                frame = msg.header.frame_id
+                if frame and frame != self.params["world_frame"]:
+                    raise GfemError(f"frame {frame!r}: anchors are given in {self.params['world_frame']!r}")
+                c = msg.pose.position  # the scene's frame, like cut lines (pose_scale is the device's)
+                self.sim.pin(msg.id, np.array([c.x, c.y, c.z]), 0.5 * msg.scale.x)  # a sphere marker's scale is its diameter
+            else:
+                raise GfemError(f"action {msg.action}: allowed ADD (pin or move), DELETE, DELETEALL")
+        except GfemError as e:
+            self._reject("anchors_rejected", f"anchor rejected: {e}")
+            return
+        self.stats["anchors_received"] += 1
+
+    def _on_save(self, request, response):
+        done, result = threading.Event(), {}
+        self._save_request = (done, result)
+        if not done.wait(timeout=30.0):
+            response.success, response.message = False, "save timed out (simulation thread busy)"
+        elif "error" in result:
+            response.success, response.message = False, result["error"]
+        else:
+            import json
+
+            response.success, response.message = True, json.dumps(result)
+        return response
+
     def _reject(self, counter: str, message: str) -> None:
         self.stats[counter] += 1
         # One log line per second at most (a glitching device can send a thousand a second);
@@ -240,6 +286,8 @@ class GfemNode(Node):
                 self.sim.dt = 1.0 / change.value
             elif change.name == "haptic_rate_hz":
                 self._haptic_rate.set_rate(change.value)
+            elif change.name == "tool_mode":
+                self.sim.set_tool_mode(change.value)
             elif change.name == "max_force":
                 with self._haptic_lock:
                     self.haptic.max_force = float(change.value)
@@ -268,6 +316,8 @@ class GfemNode(Node):
         while self._sim_rate.wait(self._stop):
             if self._reset_request is not None:
                 self._do_reset()
+            if self._save_request is not None:
+                self._do_save()
             self._first_step = self._first_step or time.monotonic()
             report = self.sim.step()
             with self._haptic_lock:
@@ -281,6 +331,12 @@ class GfemNode(Node):
                 self.get_logger().warning(
                     "a step diverged: rolled back and retaken with the safer solver" if report.recovered else
                     "a step diverged twice: the body is held at its last good state", throttle_duration_sec=1.0)
+            for event in report.anchor_events or ():
+                if "not pinned" in event:
+                    self.stats["anchors_rejected"] += 1
+                    self.get_logger().warning(event, throttle_duration_sec=1.0)
+                else:
+                    self.get_logger().info(event)
             if self.sim.applied_cuts and report.cut_edges == 0:
                 self.stats["cuts_missed"] += len(self.sim.applied_cuts)
                 self.get_logger().warning("a cut line crossed no edge of the body", throttle_duration_sec=1.0)
@@ -314,6 +370,18 @@ class GfemNode(Node):
             self.haptic = HapticModel(max_force=self.params["max_force"])
         self._publish_mesh()
         self.stats["resets"] += 1
+        done.set()
+
+    def _do_save(self) -> None:
+        (done, result), self._save_request = self._save_request, None
+        stem = time.strftime(f"{self.sim.scene.name}-%Y%m%d-%H%M%S") + f"-{self.sim.steps:06d}"
+        try:
+            result.update(self.sim.export(self.params["export_dir"], stem))
+            self.stats["saves"] += 1
+            self.get_logger().info(f"saved {result['tet_mesh']} and {result['surface']}")
+        except (OSError, GfemError) as e:  # a full disk or a bad folder: say so, keep simulating
+            result["error"] = f"save failed: {e}"
+            self.get_logger().error(result["error"])
         done.set()
 
     def _publish_mesh(self) -> None:
@@ -375,7 +443,12 @@ class GfemNode(Node):
             "damaged_edges": report.damaged_edges if report else 0,
             "topology_version": sim.topology_version,
             "haptic_energy_dissipated_j": self.haptic.dissipated,
+            "tool_mode": sim.tool_mode,
+            "anchors": len(sim.attachments.anchors),
+            "grabbed_nodes": 0 if sim.attachments.grab is None else int(sim.attachments.grab.nodes.size),
         }
+        if sim.model.plasticity is not None:
+            d["plastic_strain_max"] = float(sim.model.plasticity.plastic_strain().max())
         d.update(self.stats)
         if self.params["record"]:
             d["recording"] = self.params["record"]

@@ -14,6 +14,7 @@ import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
 from gfem_sim.contact import TOOL_SHAPES
+from gfem_sim.material import MATERIAL_PRESETS
 
 
 @dataclass(frozen=True)
@@ -57,6 +58,14 @@ SPECS = [
     Spec("record_layout", "file", "file: one .mcap; rosbag2: a folder with metadata.yaml, as ros2 bag writes",
          read_only=True, choices=("file", "rosbag2")),
     Spec("stiffness_every", 1, "refresh the contact stiffness every k steps (the force every step)", (1, 1000)),
+    Spec("material", "", "named material replacing the scene's ('' = the scene's; ductile: clay-like, dents stay)",
+         read_only=True, choices=("", *MATERIAL_PRESETS)),
+    Spec("tool_mode", "contact", "contact: the tool pushes; brush: it also grabs the surface it touches and drags it",
+         choices=("contact", "brush")),
+    Spec("brush_reach", 0.0, "the brush grabs nodes this far beyond the tool's surface [m] (0: the tool radius)",
+         (0.0, 0.1), read_only=True),
+    Spec("anchor_stiffness", 100.0, "anchor and brush springs: k = this x E x element size [N/m]", (1.0, 1.0e4), read_only=True),
+    Spec("export_dir", "exports", "~/save writes the tet mesh (.vtu) and the surface (.obj) into this folder"),
 ]
 BY_NAME = {s.name: s for s in SPECS}
 
@@ -87,7 +96,7 @@ def check(name: str, value) -> str | None:
             return f"{name} must be 3 finite numbers, got {list(value)}"
         if name == "cut_direction" and not np.linalg.norm(v) > 0.0:
             return "cut_direction must not be zero"
-    if name.endswith("_frame") and not str(value).strip():
+    if (name.endswith("_frame") or name == "export_dir") and not str(value).strip():
         return f"{name} must not be empty"
     return None
 
@@ -102,9 +111,14 @@ def simulation(params: dict, device):
     p = params
     resolution = int(p["resolution"]) if str(p["resolution"]).isdigit() else str(p["resolution"])
     scene = gfem_sim.load_scene(p["scene"], resolution=resolution)
+    if p.get("material"):  # sessions recorded before this parameter existed have none
+        from dataclasses import replace
+
+        scene = replace(scene, material=MATERIAL_PRESETS[p["material"]])
     return Simulation(
         scene, device, tool=device_tool(scene, p["tool_shape"], p["tool_radius"], p["contact_smoothing"]),
         solver_overrides={"grid": p["grid"] or None, "newton_iterations": p["newton_iterations"]},
         cut_direction=p["cut_direction"], cut_depth=p["cut_depth"], stiffness_every=p["stiffness_every"],
-        dt=1.0 / p["rate_hz"],
+        dt=1.0 / p["rate_hz"], anchor_stiffness=p.get("anchor_stiffness", 100.0),
+        brush_reach=p.get("brush_reach") or None,
     )

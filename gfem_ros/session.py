@@ -7,6 +7,9 @@ make a replay deterministic, because which pose a step used depends on thread ti
     /gfem/step/tool_pose  PoseStamped     the pose step k used (scene frame), stamp = its end time
     /gfem/step/wrench     WrenchStamped   the step's contact force on the tool (world frame)
     /gfem/step/cut        PolygonStamped  a cut applied at the start of that step
+    /gfem/step/attach     std_msgs/String an anchor or tool-mode request applied at the start of
+                                          that step (JSON: {"op": "pin", "id", "center", "radius"},
+                                          {"op": "release", "id"}, {"op": "mode", "mode"})
 
 and a metadata record "gfem" with the node's parameters (scene, resolution, rate, solver, ...).
 `replay` rebuilds that simulation, feeds it the step poses and cuts, and compares its wrench and
@@ -25,6 +28,7 @@ import msg_adapters as adapt
 STEP_POSE = "/gfem/step/tool_pose"
 STEP_WRENCH = "/gfem/step/wrench"
 STEP_CUT = "/gfem/step/cut"
+STEP_ATTACH = "/gfem/step/attach"
 METADATA = "gfem"
 RUN_METADATA = "gfem_run"
 
@@ -46,7 +50,7 @@ class SessionRecorder:
         self.mcap.add_metadata(METADATA, {k: repr(v) for k, v in parameters.items()})
         self._default_qos = QoSProfile(depth=10)
         for topic, type_name in ((STEP_POSE, "geometry_msgs/msg/PoseStamped"), (STEP_WRENCH, "geometry_msgs/msg/WrenchStamped"),
-                                 (STEP_CUT, "geometry_msgs/msg/PolygonStamped")):
+                                 (STEP_CUT, "geometry_msgs/msg/PolygonStamped"), (STEP_ATTACH, "std_msgs/msg/String")):
             self.mcap.add_topic(topic, type_name, self._default_qos)
         self.error = None
 
@@ -75,6 +79,8 @@ class SessionRecorder:
         p, q = sim.step_pose
         for polyline, _, _ in sim.applied_cuts:
             self.write(STEP_CUT, adapt.polygon_stamped_msg(polyline, stamp, "world"), now)
+        for op in sim.applied_anchor_ops:
+            self.write(STEP_ATTACH, _attach_msg(op), now)
         self.write(STEP_POSE, adapt.pose_stamped_msg(p, q, stamp, "world"), now)
         force, torque = sim.local_model.force, sim.local_model.torque
         self.write(STEP_WRENCH, adapt.wrench_stamped_msg(force, torque, stamp, "world"), now)
@@ -127,6 +133,34 @@ class RunRecorder:
 
     def close(self) -> None:
         self.mcap.close()
+
+
+def _attach_msg(op):
+    """A `Simulation` anchor/mode request as a std_msgs/String holding JSON."""
+    import json
+
+    from std_msgs.msg import String
+
+    if op[0] == "pin":
+        data = {"op": "pin", "id": op[1], "center": [float(v) for v in op[2]], "radius": op[3]}
+    elif op[0] == "release":
+        data = {"op": "release", "id": op[1]}
+    else:
+        data = {"op": "mode", "mode": op[1]}
+    return String(data=json.dumps(data))
+
+
+def _apply_attach(sim, text: str) -> None:
+    """Queue a recorded anchor/mode request (see `_attach_msg`) on `sim`."""
+    import json
+
+    op = json.loads(text)
+    if op["op"] == "pin":
+        sim.pin(op["id"], op["center"], op["radius"])
+    elif op["op"] == "release":
+        sim.release(op["id"])
+    else:
+        sim.set_tool_mode(op["mode"])
 
 
 def _cdr(msg) -> bytes:
@@ -198,6 +232,7 @@ def replay(path, device: str = "cpu", progress: bool = True) -> dict:
     import gfem_sim
     from rclpy.serialization import deserialize_message
     from geometry_msgs.msg import PolygonStamped, PoseStamped, WrenchStamped
+    from std_msgs.msg import String
 
     import ast
 
@@ -211,16 +246,20 @@ def replay(path, device: str = "cpu", progress: bool = True) -> dict:
     sim = parameters.simulation(session_parameters(path), dev)
     total = summary(path)["message_count"]
     wrench_dev, force_max, vertex_dev, frames, steps, topologies, topology_ok = 0.0, 0.0, 0.0, 0, 0, 0, True
-    pending_cuts = []
+    pending_cuts, pending_attach = [], []
     last_report = time.monotonic()
     for i, (topic, _, _, data) in enumerate(read_messages(path)):
         if topic == STEP_CUT:
             pending_cuts.append(adapt.polyline_from_msg(deserialize_message(data, PolygonStamped))[0])
+        elif topic == STEP_ATTACH:
+            pending_attach.append(deserialize_message(data, String).data)
         elif topic == STEP_POSE:
             position, quaternion, _, _ = adapt.pose_from_msg(deserialize_message(data, PoseStamped))
             for polyline in pending_cuts:
                 sim.cut(polyline)
-            pending_cuts = []
+            for text in pending_attach:
+                _apply_attach(sim, text)
+            pending_cuts, pending_attach = [], []
             sim.set_tool_pose(position, quaternion)
             sim.step()
             steps += 1

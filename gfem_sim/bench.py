@@ -64,6 +64,12 @@ def add_parser(sub) -> None:
     s.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
     s.add_argument("--out", help="write JSON here")
     s.add_argument("--markdown", help="write a markdown table here")
+    from .bench_stability import add_parser as add_stability_parser
+
+    add_stability_parser(bsub)
+    from .bench_tradeoff import add_parser as add_tradeoff_parser
+
+    add_tradeoff_parser(bsub)
 
 
 def _device_name(dev) -> str:
@@ -333,6 +339,14 @@ def main(args) -> int:
     log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     import contextlib
 
+    if args.bench == "stability":
+        from .bench_stability import main as stability_main
+
+        return stability_main(args)
+    if args.bench == "tradeoff":
+        from .bench_tradeoff import main as tradeoff_main
+
+        return tradeoff_main(args)
     with contextlib.redirect_stdout(sys.stderr):
         if args.bench == "wrench":
             rows = bench_wrench(args.resolution, args.grid, args.preset, args.device, args.steps, args.warmup, log, args.direct_every)

@@ -16,6 +16,7 @@ import time
 import numpy as np
 
 from .errors import GfemError
+from .material import MATERIAL_PRESETS
 
 __all__ = ["main", "run_scene"]
 
@@ -54,13 +55,17 @@ def hertz_force(scene, radius: float, depth: float) -> float:
 
 def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, preset=None,
               resolution=None, static=False, dt=None, progress=True, csv_path=None,
-              tool=None, tool_radius=0.005, indent=None, export_surface=None, export_tets=None, record=None) -> dict:
+              tool=None, tool_radius=0.005, indent=None, export_surface=None, export_tets=None, record=None,
+              material=None) -> dict:
     """Simulate a scene headless and return the summary `gfem run --json` prints.
 
     csv_path: also write one row per step (time, damaged edges, probes, tool forces) there.
     tool, tool_radius, indent: press a tool ("sphere", "capsule", "blade") of that radius [m]
     `indent` [m] into the middle of the top face: at once with --static (reports force_n and,
-    for a sphere, hertz_force_n), or descending steadily to that depth over the steps.
+    for a sphere, hertz_force_n), or descending steadily to that depth over the steps. With a
+    plastic material the tool presses and comes back out (`indent_schedule`) and the summary
+    reports dent_depth_m, the permanent depth of the surface point under the tool.
+    material: a `MATERIAL_PRESETS` name (e.g. "ductile") replacing the scene's material.
     export_surface, export_tets: write the final watertight visual surface (.obj/.ply/.stl, via
     trimesh) and the deformed tet mesh with its damage (.vtu/.msh/..., via meshio).
     record: write the run to this MCAP session (surface every step, tool pose and force; see
@@ -76,15 +81,36 @@ def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, pr
 
     dev = init(device)
     scene = load_scene(scene_name, resolution=resolution)
+    if material is not None:
+        from dataclasses import replace as _replace
+
+        if material not in MATERIAL_PRESETS:
+            raise GfemError(f"material {material!r}; allowed: {', '.join(MATERIAL_PRESETS)}")
+        scene = _replace(scene, material=MATERIAL_PRESETS[material])
     steps = scene.steps if steps is None else steps
     dt = scene.dt if dt is None else dt
+    solver_name = solver or ("direct" if static else scene.solver.get("name", "multigrid"))
+    auto = full_scene = None
+    if solver_name == "auto":  # measure, then simulate the chosen model (maybe a coarser sim mesh)
+        from .auto import choose
+
+        prepare_kernels(dev)
+        auto = choose(scene, dev, log=_progress if progress else None)
+        full_scene, scene = scene, auto.scene
+        if progress:
+            _progress(f"solver auto: {auto.reason}")
     model = scene.build_model(device=dev)
     prepare_kernels(dev)
-    solver_name = solver or ("direct" if static else scene.solver.get("name", "multigrid"))
-    sim = scene.make_solver(model, name=solver_name, grid=grid, preset=preset)
+    if auto is not None:
+        from .scene import solver_from_config
+
+        sim = solver_from_config(dict(auto.solver), model)
+    else:
+        sim = scene.make_solver(model, name=solver_name, grid=grid, preset=preset)
     state_0, state_1 = State(model), State(model)
     control = scene.make_control(model)
     indenter = None
+    plastic = model.plasticity is not None
     if tool is not None:
         if indent is None or not indent > 0.0:
             raise GfemError("--tool needs --indent DEPTH (metres, > 0)")
@@ -124,7 +150,7 @@ def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, pr
             if indenter is not None:
                 from dataclasses import replace as _replace
 
-                lift = (1.0 - (k + 1) / steps) * indent
+                lift = indent - indent_schedule((k + 1) / steps, indent, tool_radius, plastic)
                 control.set_tools([_replace(indenter, position=indenter.position + np.array([0.0, 0.0, lift]))])
             elif scene.tools:
                 control.set_tools(scene.tools_at((k + 1) * dt))  # backward Euler: end-of-step pose
@@ -149,16 +175,24 @@ def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, pr
             _write_csv(csv_path, rows)
             result["csv"] = str(csv_path)
     positions = state_0.positions.numpy()
+    damage = state_0.damage.numpy()
+    if auto is not None:
+        result["auto"] = auto.report()
+        result["sim_tet_count"] = model.tet_count
+        if auto.embedding is not None:  # report on the full-resolution geometry, embedded in the sim mesh
+            scene, positions = full_scene, auto.embedding @ positions
+            damage = np.zeros(scene.mesh.edges.shape[0], np.int32)  # coarsened only where nothing breaks
+            result.update(node_count=scene.mesh.node_count, tet_count=scene.mesh.tet_count)
     result["finite"] = bool(np.all(np.isfinite(positions)))
     result["step_ms_median"] = float(np.median(step_ms)) if step_ms else None
     result["steps_per_s"] = 1e3 / result["step_ms_median"] if step_ms else None
-    result.update(scene_metrics(scene, positions, state_0.damage.numpy()))
+    result.update(scene_metrics(scene, positions, damage))
     if export_surface or export_tets:
         from .visual import build_visual_surface, export_surface as write_surface, export_tet_mesh
 
-        damage = state_0.damage.numpy()
+        cut = state_0.cut_parameter.numpy() if damage.shape == state_0.damage.shape else None
         if export_surface:
-            surface = build_visual_surface(scene.mesh, damage, state_0.cut_parameter.numpy())
+            surface = build_visual_surface(scene.mesh, damage, cut)
             write_surface(export_surface, surface, positions)
             result["surface"] = str(export_surface)
         if export_tets:
@@ -170,9 +204,42 @@ def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, pr
         result["tool_torque_nm"] = torque.tolist()
     if indenter is not None:
         result.update(tool=tool, tool_radius_m=tool_radius, indent_m=indent, force_n=float(force[0][2]))
-        if tool == "sphere":
+        if tool == "sphere" and not plastic:
             result["hertz_force_n"] = hertz_force(scene, tool_radius, indent)
+        if plastic and not static:
+            result["dent_depth_m"] = dent_depth(scene, indenter, positions)
+    if plastic:
+        alpha = model.plasticity.plastic_strain()
+        result["plastic_strain_max"] = float(alpha.max())
+        result["plastic_tets"] = int(np.count_nonzero(alpha))
     return result
+
+
+def indent_schedule(fraction: float, indent: float, radius: float, plastic: bool) -> float:
+    """Depth [m] of the tool tip below the rest surface at `fraction` of the run (< 0: above).
+
+    Elastic: a steady descent to `indent`. Plastic: in over the first 40 %, held to 50 %, out to a
+    radius above the surface by 70 %, then the body settles with the tool clear of it."""
+    if not plastic:
+        return fraction * indent
+    if fraction <= 0.4:
+        return indent * fraction / 0.4
+    if fraction <= 0.5:
+        return indent
+    if fraction <= 0.7:
+        return indent - (indent + radius) * (fraction - 0.5) / 0.2
+    return -radius
+
+
+def dent_depth(scene, indenter, positions) -> float:
+    """How far [m] the surface point under the tool's axis sits below its rest height: the node
+    of the rest surface closest to the axis, among the highest ones (the top the tool meets)."""
+    X = scene.mesh.vertices
+    axis = indenter.position[:2]
+    radial = np.linalg.norm(X[:, :2] - axis, axis=1)
+    top = X[:, 2] >= X[:, 2].max() - 0.5 * indenter.radius  # the cap the tool presses
+    i = np.flatnonzero(top)[np.argmin(radial[top] + 1e-9 * (X[top, 2].max() - X[top, 2]))]
+    return float(X[i, 2] - positions[i, 2])
 
 
 def _csv_row(scene, sim, state, control, t) -> dict:
@@ -213,7 +280,7 @@ def _summary(result: dict) -> str:
         lines.append(f"  {result['steps']} steps of {result['dt']} s: median {result['step_ms_median']:.2f} ms/step "
                      f"({result['steps_per_s']:.1f} steps/s)" if result["steps"] else "  0 steps")
     for key in ("tip_deflection_m", "analytic_tip_deflection_m", "volume_change", "pieces", "debris_nodes", "damaged_edges",
-                "force_n", "hertz_force_n"):
+                "force_n", "hertz_force_n", "dent_depth_m", "plastic_strain_max", "plastic_tets"):
         if key in result:
             lines.append(f"  {key}: {result[key]:.6g}" if isinstance(result[key], float) else f"  {key}: {result[key]}")
     if "tip_deflection_m" in result and result["static"]:
@@ -232,7 +299,7 @@ def _add_run(sub):
     p.add_argument("--steps", type=int, help="number of steps (default: the scene's)")
     p.add_argument("--dt", type=float, help="time step [s] (default: the scene's)")
     p.add_argument("--device", help="cpu, cuda or cuda:N (default: cuda if available)")
-    p.add_argument("--solver", choices=["multigrid", "direct", "pcg", "jacobi"])
+    p.add_argument("--solver", choices=["multigrid", "direct", "pcg", "jacobi", "explicit"])
     p.add_argument("--grid", help="Galerkin grid, coarse to fine, e.g. 50/all or 50/1000/all")
     p.add_argument("--preset", choices=["paper", "vcycle"], help="multigrid cycle preset")
     p.add_argument("--resolution", help="5k, 35k, 160k or a tet count")
@@ -242,6 +309,8 @@ def _add_run(sub):
     p.add_argument("--tool", choices=["sphere", "capsule", "blade"], help="press a tool into the top face (with --indent)")
     p.add_argument("--tool-radius", type=float, default=0.005, help="tool radius [m] (default 0.005)")
     p.add_argument("--indent", type=float, help="indentation depth [m] of --tool")
+    p.add_argument("--material", choices=sorted(MATERIAL_PRESETS),
+                   help="replace the scene's material by a named one (ductile: clay-like, a dent stays)")
     p.add_argument("--export-surface", help="write the final visual surface (.obj, .ply, .stl)")
     p.add_argument("--export-tets", help="write the final tet mesh with damage (.vtu, .msh, ...)")
     p.add_argument("--record", help="record the run to this MCAP session (gfem view / gfem replay it)")
@@ -256,7 +325,8 @@ def _cmd_run(args) -> int:
         result = run_scene(args.scene, steps=args.steps, device=args.device, solver=args.solver, grid=args.grid,
                            preset=args.preset, resolution=resolution, static=args.static, dt=args.dt, csv_path=args.csv,
                            tool=args.tool, tool_radius=args.tool_radius, indent=args.indent,
-                           export_surface=args.export_surface, export_tets=args.export_tets, record=args.record)
+                           export_surface=args.export_surface, export_tets=args.export_tets, record=args.record,
+                           material=args.material)
     if args.json:
         print(json.dumps(_jsonable(result)))
     else:

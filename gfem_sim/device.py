@@ -66,9 +66,11 @@ def prepare_kernels(device, modules=None) -> None:
     The first run on a machine compiles each module (seconds each on `cpu`); later runs load
     them from the cache in milliseconds.
     """
-    from . import assembly, contact, elasticity, fracture, linalg, linear_solvers, multigrid, smoothers
+    from . import (assembly, attachments, contact, elasticity, explicit, fracture, linalg, linear_solvers, multigrid,
+                   plasticity, smoothers)
 
-    modules = modules or [elasticity, assembly, linalg, smoothers, multigrid, linear_solvers, contact, fracture]
+    modules = modules or [elasticity, assembly, linalg, smoothers, multigrid, linear_solvers, contact, fracture,
+                          attachments, plasticity, explicit]
     start = time.perf_counter()
     print(f"[gfem] loading Warp kernels for {device} (compiled once, cached in {wp.config.kernel_cache_dir})", file=sys.stderr)
     for k, module in enumerate(modules, 1):

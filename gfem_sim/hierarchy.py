@@ -6,6 +6,11 @@ distances (Dijkstra over mesh edges weighted by rest length); every free node be
 geodesically nearest handle (piecewise-constant weights w_ij in {0, 1}). Dirichlet nodes belong to
 no handle: the coarse space never moves them.
 
+`clustering="euclidean"` measures straight-line distances instead. It is a deliberate contrast,
+not a recommended setting: where two parts are close in space but far apart along the body (the
+prongs of the `fork` scene, a hand resting on a leg) one handle then owns nodes of both, its
+affine map moves them together, and pushing one part drags the other (tests/test_locality.py).
+
 Level 1 prolongation (eq. 16-17): y_i = T_h Y_i with T_h the 3x4 affine map of handle h and
 Y_i = ((X_i - c) / s, 1) the homogeneous rest position, normalised by the body's centre c and size
 s for conditioning (a fixed change of basis of the same space). So U_1 has one 3x12 block per free
@@ -25,10 +30,15 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sps
 from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.spatial import cKDTree
 
 from .errors import SolverError
 
-__all__ = ["CoarseLevel", "Hierarchy", "build_hierarchy", "furthest_point_samples", "parse_grid", "rebuild_for_damage"]
+__all__ = ["CLUSTERINGS", "CoarseLevel", "Hierarchy", "build_hierarchy", "furthest_point_samples", "parse_grid",
+           "rebuild_for_damage"]
+
+CLUSTERINGS = ("geodesic", "euclidean")
+"""Distances handles are sampled and assigned by: along the mesh (the paper's) or straight-line."""
 
 
 def parse_grid(grid: str, node_count: int) -> list[int]:
@@ -91,6 +101,37 @@ def nearest_sample(graph: sps.csr_matrix, samples: np.ndarray) -> np.ndarray:
     return owner
 
 
+def euclidean_furthest_point_samples(points: np.ndarray, count: int, candidates: np.ndarray, start: int | None = None):
+    """`furthest_point_samples` by straight-line distance between rest positions `points` (n, 3)."""
+    candidates = np.asarray(candidates)
+    start = int(candidates[0]) if start is None else start
+    cand_points = points[candidates]
+    dist = np.linalg.norm(cand_points - points[start], axis=1)
+    samples = []
+    for _ in range(count):
+        k = int(np.argmax(dist))
+        samples.append(int(candidates[k]))
+        np.minimum(dist if len(samples) > 1 else np.full_like(dist, np.inf),
+                   np.linalg.norm(cand_points - cand_points[k], axis=1), out=dist)
+    return np.array(samples, dtype=np.int64)
+
+
+def euclidean_nearest_sample(points: np.ndarray, samples: np.ndarray) -> np.ndarray:
+    """For every vertex, the index (into `samples`) of the nearest sample in a straight line."""
+    return cKDTree(points[samples]).query(points)[1].astype(np.int64)
+
+
+def _distances(clustering: str, graph: sps.csr_matrix, points: np.ndarray):
+    """(sample(count, candidates), nearest(samples)) measuring `clustering` distances."""
+    if clustering == "geodesic":
+        return (lambda count, candidates: furthest_point_samples(graph, count, candidates),
+                lambda samples: nearest_sample(graph, samples))
+    if clustering == "euclidean":
+        return (lambda count, candidates: euclidean_furthest_point_samples(points, count, candidates),
+                lambda samples: euclidean_nearest_sample(points, samples))
+    raise SolverError(f"clustering is {clustering!r}; allowed: {', '.join(CLUSTERINGS)}")
+
+
 @dataclass
 class CoarseLevel:
     """One coarse level: its handles, block pattern, and how to build it from the level below.
@@ -126,6 +167,8 @@ class Hierarchy:
     """Coarse levels fine-to-coarse (levels[0] is level 2 of the paper, the first coarse one)."""
     homogeneous: np.ndarray
     """Y_i = ((X_i - c)/s, 1) of every mesh node, shape (node_count, 4)."""
+    clustering: str = "geodesic"
+    """The distances handles were sampled and assigned by (see `CLUSTERINGS`)."""
 
     @property
     def handle_counts(self) -> list[int]:
@@ -170,20 +213,24 @@ def _homogeneous(X: np.ndarray) -> np.ndarray:
     return np.hstack([(X - centre) / size, np.ones((X.shape[0], 1))])
 
 
-def build_hierarchy(mesh, fixed_mask: np.ndarray, pattern, grid: str) -> Hierarchy:
-    """Sample handles, assign nodes, and precompute every gather map for `grid`."""
+def build_hierarchy(mesh, fixed_mask: np.ndarray, pattern, grid: str, clustering: str = "geodesic") -> Hierarchy:
+    """Sample handles, assign nodes, and precompute every gather map for `grid`.
+
+    clustering: "geodesic" (the paper's) or "euclidean" (straight-line distances: a contrast that
+        glues parts close in space together; see the module docstring).
+    """
     counts = parse_grid(grid, mesh.node_count)
     free = np.flatnonzero(~fixed_mask)
     if counts and counts[0] > free.shape[0]:
         raise SolverError(f"grid {grid!r}: {counts[0]} handles but only {free.shape[0]} free nodes")
-    graph = mesh.node_adjacency
+    sample, nearest = _distances(clustering, mesh.node_adjacency, mesh.vertices)
     levels = []
     finer_nodes = free  # mesh vertices representing the finer level's unknowns
     rows, cols = pattern.rows, pattern.columns
     finer_handle_vertex = None
     for count in counts:
-        samples = furthest_point_samples(graph, count, finer_nodes)
-        owner = nearest_sample(graph, samples)  # per mesh vertex
+        samples = sample(count, finer_nodes)
+        owner = nearest(samples)  # per mesh vertex
         if finer_handle_vertex is None:
             handle_of = np.where(fixed_mask, -1, owner)
         else:
@@ -193,7 +240,7 @@ def build_hierarchy(mesh, fixed_mask: np.ndarray, pattern, grid: str) -> Hierarc
         rows, cols = level.rows, level.columns
         finer_nodes = samples
         finer_handle_vertex = samples
-    return Hierarchy(grid=grid, levels=levels, homogeneous=_homogeneous(mesh.vertices))
+    return Hierarchy(grid=grid, levels=levels, homogeneous=_homogeneous(mesh.vertices), clustering=clustering)
 
 
 # -- cracks: keep coarse handles from gluing the two sides together ------------------------------
@@ -244,16 +291,20 @@ def rebuild_for_damage(hierarchy: Hierarchy, mesh, fixed_mask: np.ndarray, patte
     edges. The furthest-point samples are kept (no full rebuild); only pieces that lost their
     sample get a new one. Nodes with no intact edge left belong to no handle: their rows hold only
     their mass, which the fine smoother solves exactly. Call it when new edges have broken.
+
+    A "euclidean" hierarchy is reassigned by straight-line distance (its clustering is kept), but
+    the split is the same: it also cuts apart handles that straddled an uncut gap.
     """
     damaged = np.asarray(damaged, bool)
     graph = _intact_graph(mesh, damaged)
+    _, nearest = _distances(hierarchy.clustering, graph, mesh.vertices)
     edges = mesh.edges[~damaged]
     degree = np.bincount(edges.ravel(), minlength=mesh.node_count)
     free = ~fixed_mask & (degree > 0)
 
     old = hierarchy.levels[0]
     samples = old.sample_nodes[free[old.sample_nodes]]
-    owner = nearest_sample(graph, samples) if samples.shape[0] else np.full(mesh.node_count, -1)
+    owner = nearest(samples) if samples.shape[0] else np.full(mesh.node_count, -1)
     owner = np.where(free, owner, -1)
     # Free nodes no sample reaches (a fragment that broke off) get a group per fragment.
     stray = free & (owner < 0)
@@ -277,7 +328,7 @@ def rebuild_for_damage(hierarchy: Hierarchy, mesh, fixed_mask: np.ndarray, patte
         coarse_samples = old_coarse.sample_nodes[free[old_coarse.sample_nodes]]
         if coarse_samples.shape[0] == 0:
             coarse_samples = finer.sample_nodes[:1]
-        owner_v = nearest_sample(graph, coarse_samples)
+        owner_v = nearest(coarse_samples)
         owner_h = owner_v[finer.sample_nodes]
         missing = owner_h < 0
         owner_h[missing] = coarse_samples.shape[0] + np.arange(int(missing.sum()))
@@ -293,4 +344,4 @@ def rebuild_for_damage(hierarchy: Hierarchy, mesh, fixed_mask: np.ndarray, patte
 
         handle_of_c, samples_c = _split_by_connectivity(owner_h, handle_pairs.reshape(-1, 2), finer.sample_nodes, keep_coarse)
         levels.append(_make_level(samples_c.shape[0], handle_of_c, samples_c, finer.rows, finer.columns))
-    return Hierarchy(grid=hierarchy.grid, levels=levels, homogeneous=hierarchy.homogeneous)
+    return Hierarchy(grid=hierarchy.grid, levels=levels, homogeneous=hierarchy.homogeneous, clustering=hierarchy.clustering)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from .errors import MaterialError
 
-__all__ = ["MATERIAL_MODELS", "Material", "lame_parameters"]
+__all__ = ["MATERIAL_MODELS", "MATERIAL_PRESETS", "Material", "lame_parameters"]
 
 #: Material model name -> integer id used by the kernels (see `elasticity.psi_derivatives`).
 MATERIAL_MODELS = {"corotated": 0, "stvk": 1, "neohookean": 2}
@@ -35,6 +35,11 @@ class Material:
     rayleigh_alpha: mass-proportional damping [1/s], >= 0.
     rayleigh_beta: stiffness-proportional damping [s], >= 0.
     tensile_strength: normal stress at which an edge breaks [Pa], > 0; None: no fracture.
+    yield_strain: equivalent (von Mises) Hencky strain at which plastic flow starts [-], > 0;
+        None: purely elastic (see plasticity.py).
+    hardening: growth of the yield strain per unit accumulated plastic strain [-], >= 0.
+    fracture_strain: accumulated plastic strain at which a tet's edges break (ductile
+        fracture) [-], > 0; None: never. Needs yield_strain.
     """
 
     model: str = "neohookean"
@@ -44,6 +49,9 @@ class Material:
     rayleigh_alpha: float = 0.0
     rayleigh_beta: float = 0.0
     tensile_strength: float | None = None
+    yield_strain: float | None = None
+    hardening: float = 0.0
+    fracture_strain: float | None = None
 
     def __post_init__(self):
         if not isinstance(self.model, str) or self.model not in MATERIAL_MODELS:
@@ -66,6 +74,17 @@ class Material:
             _check_finite("material.tensile_strength", self.tensile_strength)
             if self.tensile_strength <= 0.0:
                 raise MaterialError(f"material.tensile_strength is {self.tensile_strength} Pa; it must be > 0")
+        for name in ("yield_strain", "fracture_strain"):
+            value = getattr(self, name)
+            if value is not None:
+                _check_finite(f"material.{name}", value)
+                if value <= 0.0:
+                    raise MaterialError(f"material.{name} is {value}; it must be > 0 (or absent)")
+        _check_finite("material.hardening", self.hardening)
+        if self.hardening < 0.0:
+            raise MaterialError(f"material.hardening is {self.hardening}; it must be >= 0")
+        if self.fracture_strain is not None and self.yield_strain is None:
+            raise MaterialError("material.fracture_strain needs material.yield_strain: only plastic flow accumulates plastic strain")
         mu, lam = lame_parameters(float(self.youngs_modulus), float(self.poisson_ratio))
         if not (math.isfinite(mu) and math.isfinite(lam)):
             raise MaterialError(
@@ -103,3 +122,12 @@ def _check_finite(name: str, value) -> None:
         finite = False
     if not finite:
         raise MaterialError(f"{name} must be a finite number, got {_show(value)}")
+
+
+#: Named materials for `gfem run --material NAME` (they replace the scene's material).
+#: ductile: a modelling-clay-like solid (plasticine: E ~ 0.1-1 MPa, yield near 1 % strain, little
+#: hardening); soft enough that a hand-held tool dents it at haptic forces of a few newtons.
+MATERIAL_PRESETS = {
+    "ductile": Material(model="neohookean", youngs_modulus=1.0e5, poisson_ratio=0.45, density=1500.0,
+                        yield_strain=0.01, hardening=0.05),
+}

@@ -38,6 +38,8 @@ __all__ = [
     "box",
     "graded_axis",
     "tensor_box",
+    "fork",
+    "fork_cells",
     "beam",
     "sphere",
     "cells_for_tet_count",
@@ -744,6 +746,49 @@ def tensor_box(xs, ys, zs) -> TetMesh:
             raise MeshError(f"tensor_box {name} coordinates must be >= 2 finite, strictly increasing values")
     points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     return validate(points, _kuhn_tets(np.array([a.shape[0] - 1 for a in axes])))
+
+
+def fork_cells(prong_length: float, thickness: float, gap: float, base_length: float, cells_across: int) -> dict:
+    """Lattice cells of each part of a `fork`: {"across", "gap", "base", "prong"}.
+
+    The cell edge is h = thickness / cells_across, each part's count its length / h rounded; every
+    part gets at least one cell, so the gap is always a whole number (>= 1) of lattice columns and
+    no cube straddles it (a gap far thinner than h makes the base's cubes below it flat).
+    """
+    lengths = np.asarray((prong_length, thickness, gap, base_length), dtype=float)
+    if not np.isfinite(lengths).all() or (lengths <= 0).any():
+        raise MeshError(f"fork prong_length, thickness, gap, base_length must be positive lengths [m], got {lengths.tolist()}")
+    if int(cells_across) != cells_across or cells_across < 1:
+        raise MeshError(f"fork cells_across must be an integer >= 1, got {cells_across!r}")
+    h = thickness / int(cells_across)
+    gap_cells, base_cells, prong_cells = (max(1, int(round(length / h))) for length in (gap, base_length, prong_length))
+    return {"across": int(cells_across), "gap": gap_cells, "base": base_cells, "prong": prong_cells}
+
+
+def fork(prong_length: float, thickness: float, gap: float, base_length: float, cells_across: int = 4) -> TetMesh:
+    """Tuning fork: two square prongs side by side, joined only by a base block [m].
+
+    The base spans x in [0, base_length], the prongs x in [base_length, base_length + prong_length];
+    each prong's section is thickness x thickness, prong A at y < 0 and prong B at y > 0 with a
+    slot `gap` wide between them (y in [-gap/2, gap/2]), z centred on 0. Built as a tensor
+    lattice (`fork_cells`: cells_across cubes across a prong, the slot in whole columns) whose
+    slot cubes are dropped before the Kuhn split: no tet, edge or node lies in the slot, so the
+    prongs are close in space but connected only through the base (the locality scene).
+    """
+    n = fork_cells(prong_length, thickness, gap, base_length, cells_across)
+    L, t, g, b = (float(v) for v in (prong_length, thickness, gap, base_length))
+
+    def axis(*parts):  # node coordinates of consecutive (lo, hi, cells) segments, shared ends once
+        return np.concatenate([np.linspace(lo, hi, cells + 1)[k > 0:] for k, (lo, hi, cells) in enumerate(parts)])
+
+    xs = axis((0.0, b, n["base"]), (b, b + L, n["prong"]))
+    ys = axis((-g / 2 - t, -g / 2, n["across"]), (-g / 2, g / 2, n["gap"]), (g / 2, g / 2 + t, n["across"]))
+    zs = axis((-t / 2, t / 2, n["across"]))
+    cells = np.array([xs.shape[0] - 1, ys.shape[0] - 1, zs.shape[0] - 1])
+    keep = np.ones(cells, dtype=bool)
+    keep[n["base"]:, n["across"]:n["across"] + n["gap"], :] = False  # the slot
+    points = np.stack(np.meshgrid(xs, ys, zs, indexing="ij"), axis=-1).reshape(-1, 3)
+    return validate(*remove_unused_vertices(points, _kuhn_tets(cells, keep)))
 
 
 def beam(length: float, width: float, height: float, cells=None, origin=None) -> TetMesh:

@@ -102,6 +102,13 @@ class Model:
     """Surface share A_i of each node for the contact penalty [m^2], shape (node_count,)."""
     fracture: object = None
     """FractureModel when the material has a tensile strength (stress-driven fracture), else None."""
+    plasticity: object = None
+    """Plasticity when the material has a yield strain (it writes `dm_inv`), else None."""
+
+    @property
+    def can_break(self) -> bool:
+        """Whether a step can damage edges by itself (stress or ductile fracture), not only cuts."""
+        return self.fracture is not None or (self.plasticity is not None and self.plasticity.can_break)
 
     @property
     def node_count(self) -> int:
@@ -218,5 +225,9 @@ def build_model(
         from .fracture import FractureModel
 
         model.fracture = FractureModel(model, material.tensile_strength, fracture_radius)
+    if material.yield_strain is not None:
+        from .plasticity import Plasticity
+
+        model.plasticity = Plasticity(model, material.yield_strain, material.hardening, material.fracture_strain)
     return model
 

@@ -54,11 +54,13 @@ import yaml
 
 from . import mesh as meshes
 from .errors import GfemError, SceneError
+from .hierarchy import CLUSTERINGS
 from .material import Material
 from .model import build_model
 from .multigrid import COARSE_SOLVERS, PRESETS
 from .smoothers import SMOOTHERS
 from .solver import SOLVERS, make_solver
+from . import explicit as _explicit  # noqa: E402,F401 (registers solver "explicit")
 
 __all__ = ["BUILTIN_SCENES", "DATA_PATH_ENV", "MAX_RESOLUTION", "MAX_SCENE_BYTES", "RESOLUTIONS", "Scene",
            "allowed_mesh_folders", "builtin_scene_names", "load_scene", "select_nodes"]
@@ -112,6 +114,8 @@ class Scene:
     region's velocity for `moving` (a clamp pulling, a striker pressing)."""
     fracture_radius: float = 0.0
     """R_d [m] of the fracture stress averaging."""
+    base: Path | None = None
+    """Folder of the scene file (mesh paths are relative to it); None for built-in scenes."""
     tools: list = field(default_factory=list)
     """Scripted rigid tools: (contact.Tool at t = 0, velocity [m/s] (3,))."""
     probes: dict = field(default_factory=dict)
@@ -148,15 +152,34 @@ class Scene:
         cfg = dict(self.solver)
         if overrides.get("name", cfg.get("name")) != cfg.get("name", "multigrid"):
             cfg = {}
+        if cfg.get("name") == "auto":
+            # Measured on this model's device, on this mesh (no coarser sim mesh: the caller holds
+            # this model); `gfem run` also tries coarser sim meshes (auto.choose).
+            from .auto import choose
+
+            choice = choose(self, model.device, coarsen=False)
+            cfg = {**choice.solver, **{k: v for k, v in overrides.items() if k != "name"}}
+            solver = solver_from_config(cfg, model)
+            solver.auto_report = choice.report()
+            return solver
         cfg.update(overrides)
         return solver_from_config(cfg, model)
 
+    def at_resolution(self, resolution) -> "Scene":
+        """This scene rebuilt at another `resolution` (same file, same material)."""
+        from dataclasses import replace
+
+        return replace(_scene_from_data(self.source, self.base, resolution, self.name), material=self.material)
+
 
 _SOLVER_OPTIONS = {
-    "multigrid": {"grid", "preset", "smoother", "pre_sweeps", "post_sweeps", "coarse_solver", "coarse_iterations", "cycles", "newton_iterations"},
+    "multigrid": {"grid", "preset", "smoother", "pre_sweeps", "post_sweeps", "coarse_solver", "coarse_iterations", "cycles", "newton_iterations",
+                  "clustering"},
     "pcg": {"iterations", "tol", "newton_iterations"},
     "jacobi": {"sweeps", "newton_iterations"},
     "direct": {"newton_iterations"},
+    "explicit": {"substeps"},
+    "auto": {"accuracy", "budget_ms", "calibration_steps", "coarsen"},
 }
 
 
@@ -164,6 +187,8 @@ def solver_from_config(cfg: dict, model):
     """Build a solver from a scene's `solver:` mapping."""
     cfg = dict(cfg)
     name = cfg.pop("name", "multigrid")
+    if name == "auto":
+        raise SceneError("solver 'auto' is chosen per scene by measurement: build it with Scene.make_solver")
     if name not in SOLVERS:
         raise SceneError(f"solver.name is {name!r}; allowed: {', '.join(SOLVERS)}")
     unknown = set(cfg) - _SOLVER_OPTIONS[name]
@@ -176,9 +201,9 @@ def solver_from_config(cfg: dict, model):
         if preset not in PRESETS:
             raise SceneError(f"solver.preset is {preset!r}; allowed: {', '.join(PRESETS)}")
         grid = cfg.pop("grid", "50/all")
-        newton = {k: cfg.pop(k) for k in ("newton_iterations",) if k in cfg}
+        extra = {k: cfg.pop(k) for k in ("newton_iterations", "clustering") if k in cfg}
         options = MultigridOptions(**{**PRESETS[preset].__dict__, **cfg})
-        return make_solver("multigrid", model, grid=grid, options=options, **newton)
+        return make_solver("multigrid", model, grid=grid, options=options, **extra)
     return make_solver(name, model, **cfg)
 
 
@@ -289,8 +314,36 @@ def _cells(target: int, *, aspect=(1.0, 1.0, 1.0), fill: float = 1.0, where: str
 # -- meshes ------------------------------------------------------------------------------------
 
 
+def _fork_tets(cells: dict) -> tuple[int, int]:
+    """(tets, tets of the whole lattice with the slot filled) of a fork with these part cells."""
+    n, gap, base, prong = cells["across"], cells["gap"], cells["base"], cells["prong"]
+    kept = base * (2 * n + gap) * n + 2 * prong * n * n
+    return 6 * kept, 6 * (base + prong) * (2 * n + gap) * n
+
+
+def _fork_cells_across(target: int, prong_length, thickness, gap, base_length) -> int:
+    """Cells across a prong for about `target` tets (the closest count, as a log ratio);
+    SceneError where even one cell across means far more tets than asked for (as `_cells`), or a
+    lattice (the slot's cubes are allocated before they are dropped) ten times larger still."""
+    def tets(n):
+        return _fork_tets(meshes.fork_cells(prong_length, thickness, gap, base_length, n))
+
+    n = 1
+    while tets(n)[0] < target:  # tets grow at least like n^2, so this ends by n ~ sqrt(target)
+        n += 1
+    if n > 1 and math.log(target / tets(n - 1)[0]) < math.log(tets(n)[0] / target):
+        n -= 1
+    kept, lattice = tets(n)
+    limit = 4.0 * target + 10_000
+    if kept > limit or lattice > 10.0 * limit:
+        raise SceneError(
+            f"mesh: fork prong_length, thickness, gap, base_length {prong_length:.3g}, {thickness:.3g}, {gap:.3g}, "
+            f"{base_length:.3g} are too extreme for resolution {target}: the lattice would have about {lattice:.3g} tets")
+    return n
+
+
 def _build_mesh(spec: dict, target: int, base: Path) -> meshes.TetMesh:
-    kind = _string(_require(spec, "type", "mesh"), "mesh.type", ("beam", "box", "sphere", "file"))
+    kind = _string(_require(spec, "type", "mesh"), "mesh.type", ("beam", "box", "sphere", "fork", "file"))
     if kind == "beam":
         _mapping(spec, "mesh", {"type", "length", "width", "height"})
         L, W, H = (_length(_require(spec, k, "mesh"), f"mesh.{k}") for k in ("length", "width", "height"))
@@ -314,6 +367,10 @@ def _build_mesh(spec: dict, target: int, base: Path) -> meshes.TetMesh:
         else:
             box = meshes.box(size, cells, origin)
         return _remove_tets(box, spec.get("remove", []))
+    if kind == "fork":
+        _mapping(spec, "mesh", {"type", "prong_length", "thickness", "gap", "base_length"})
+        dims = [_length(_require(spec, k, "mesh"), f"mesh.{k}") for k in ("prong_length", "thickness", "gap", "base_length")]
+        return meshes.fork(*dims, cells_across=_fork_cells_across(target, *dims))
     if kind == "sphere":
         _mapping(spec, "mesh", {"type", "radius", "center"})
         r = _length(_require(spec, "radius", "mesh"), "mesh.radius")
@@ -589,6 +646,7 @@ _SOLVER_FIELD_CHECKS = {
     "preset": lambda v: _string(v, "solver.preset", tuple(PRESETS)),
     "smoother": lambda v: _string(v, "solver.smoother", tuple(SMOOTHERS)),
     "coarse_solver": lambda v: _string(v, "solver.coarse_solver", tuple(COARSE_SOLVERS)),
+    "clustering": lambda v: _string(v, "solver.clustering", CLUSTERINGS),
     "pre_sweeps": lambda v: _number(v, "solver.pre_sweeps", integer=True, minimum=0),
     "post_sweeps": lambda v: _number(v, "solver.post_sweeps", integer=True, minimum=0),
     "coarse_iterations": lambda v: _number(v, "solver.coarse_iterations", integer=True, minimum=1),
@@ -597,7 +655,18 @@ _SOLVER_FIELD_CHECKS = {
     "iterations": lambda v: _number(v, "solver.iterations", integer=True, minimum=1),
     "sweeps": lambda v: _number(v, "solver.sweeps", integer=True, minimum=1),
     "tol": lambda v: _number(v, "solver.tol", minimum=0.0),
+    "substeps": lambda v: _number(v, "solver.substeps", integer=True, minimum=1),
+    "accuracy": lambda v: _number(v, "solver.accuracy", positive=True),
+    "budget_ms": lambda v: _number(v, "solver.budget_ms", positive=True),
+    "calibration_steps": lambda v: _number(v, "solver.calibration_steps", integer=True, minimum=2, maximum=1000),
+    "coarsen": lambda v: _boolean(v, "solver.coarsen"),
 }
+
+
+def _boolean(value, where: str) -> bool:
+    if not isinstance(value, bool):
+        raise SceneError(f"{where} must be true or false, got {_show(value)}")
+    return value
 
 
 def _solver_spec(value) -> dict:
@@ -616,8 +685,12 @@ def load_scene(name_or_path, resolution=None) -> Scene:
     anything missing, mistyped, out of range or outside the allowed folders.
     """
     data, base = _read_yaml(name_or_path)
+    return _scene_from_data(data, base, resolution, Path(str(name_or_path)).stem)
+
+
+def _scene_from_data(data: dict, base, resolution, default_name: str) -> Scene:
     _mapping(data, "scene", _TOP_KEYS)
-    name = data.get("name", Path(str(name_or_path)).stem)
+    name = data.get("name", default_name)
     if isinstance(name, (int, float)) and not isinstance(name, bool):
         name = str(name)
     name = _string(name, "name")
@@ -634,7 +707,8 @@ def load_scene(name_or_path, resolution=None) -> Scene:
         raise SceneError(f"mesh: {exc}") from None
 
     mat = _mapping(_require(data, "material", "scene"), "material",
-                   {"model", "youngs_modulus", "poisson_ratio", "density", "rayleigh_alpha", "rayleigh_beta", "tensile_strength"})
+                   {"model", "youngs_modulus", "poisson_ratio", "density", "rayleigh_alpha", "rayleigh_beta", "tensile_strength",
+                    "yield_strain", "hardening", "fracture_strain"})
     material = Material(**mat)
 
     fixed = data.get("fixed", [])
@@ -677,7 +751,7 @@ def load_scene(name_or_path, resolution=None) -> Scene:
         raise SceneError("fixed/moving regions hold every node: nothing left to simulate")
     return Scene(name, mesh, material, constrained.all(axis=1), gravity, dt, steps, solver, list(metrics), target, data,
                  dict(mesh_spec), constrained=constrained, fixed_velocity=velocity if moving else None,
-                 fracture_radius=radius, probes=probes, tools=tools)
+                 fracture_radius=radius, probes=probes, tools=tools, base=base)
 
 
 def _tools(spec, mesh, material) -> list:

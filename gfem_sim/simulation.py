@@ -2,11 +2,13 @@
 
 This is what the ROS node (and replay) drives; it knows nothing of ROS. Data flows one way:
 
-    set_tool_pose / cut  ->  step()  ->  local_model (haptic loop), surface(), StepReport
+    set_tool_pose / cut / pin / release / set_tool_mode  ->  step()  ->  local_model (haptic
+    loop), surface(), StepReport, export()
 
 Each step: pending cuts are applied to the current state (edges crossed by the swept surface are
-damaged), the tool is placed at its latest pose (backward Euler: the end-of-step pose), the solver
-advances the state by dt, and the local contact model for the haptic loop is refreshed. The visual
+damaged), the tool is placed at its latest pose (backward Euler: the end-of-step pose), anchor requests are applied and, in brush
+mode, the tool grabs what it touches (attachments.py), the solver advances the state by dt, and
+the local contact model for the haptic loop is refreshed. The visual
 surface is rebuilt only when the damage changed (its topology), and evaluated every frame.
 """
 
@@ -20,6 +22,7 @@ import numpy as np
 import warp as wp
 
 from . import linalg
+from .attachments import Attachments
 from .contact import Tool, quaternion_to_matrix
 from .errors import GfemError
 from .fracture import cut_polyline
@@ -48,6 +51,8 @@ class StepReport:
     finite: bool
     force: np.ndarray
     """Force on the tool [N], world frame."""
+    anchor_events: list = None
+    """What the anchor and brush requests of this step did, one line each (for the log)."""
     rolled_back: bool = False
     """The step diverged and was taken again from the last good state (see `Simulation.step`)."""
     recovered: bool = True
@@ -86,11 +91,15 @@ class Simulation:
     `energy_tolerance` (relative; inexact linear solves are not exactly dissipative). A
     diverging iteration grows the energy ~3x per step, so it is caught while the state it
     started from is still physical.
+    anchor_stiffness: spring stiffness of anchors and the brush's grab, as a multiple of E h
+    (attachments.py). brush_reach: how far [m] beyond the tool's surface the brush grabs (None:
+    the tool's radius).
     """
 
     def __init__(self, scene, device, tool: Tool | None = None, solver_overrides: dict | None = None,
                  cut_direction=(0.0, 0.0, -1.0), cut_depth: float = 0.02, stiffness_every: int = 1, dt: float | None = None,
-                 max_speed: float = 50.0, energy_check_speed: float = 0.1, energy_tolerance: float = 0.1):
+                 max_speed: float = 50.0, energy_check_speed: float = 0.1, energy_tolerance: float = 0.1,
+                 anchor_stiffness: float = 100.0, brush_reach: float | None = None):
         self.scene = scene
         self.dt = float(scene.dt if dt is None else dt)
         self.model = scene.build_model(device)
@@ -107,6 +116,11 @@ class Simulation:
         self.rollbacks = 0
         self.unrecovered = 0
 
+        self.attachments = Attachments(self.model, anchor_stiffness)
+        self.brush_reach = self.tool.radius if brush_reach is None else float(brush_reach)
+        if not (np.isfinite(self.brush_reach) and self.brush_reach > 0):
+            raise GfemError(f"brush reach is {brush_reach}; it must be a positive length [m]")
+        self.tool_mode = "contact"
         self.control = scene.make_control(self.model)
         self._rest = State(self.model)
         self.state, self._next, self._half = State(self.model), State(self.model), State(self.model)
@@ -135,17 +149,48 @@ class Simulation:
         with self._lock:
             self._cuts.append((np.asarray(polyline, float), direction, depth))
 
+    def pin(self, anchor_id: int, center, radius: float) -> None:
+        """Queue an anchor: pin the free nodes within `radius` [m] of `center` [m] where they are
+        at the next step. An existing id with the same radius is moved instead (its nodes follow
+        its centre: retraction); with another radius it is replaced."""
+        center = np.asarray(center, float)
+        if center.shape != (3,) or not np.all(np.isfinite(center)):
+            raise GfemError(f"anchor centre must be 3 finite numbers, got {center.tolist()}")
+        if not (np.isfinite(radius) and radius > 0):
+            raise GfemError(f"anchor radius is {radius}; it must be a positive length [m]")
+        with self._lock:
+            self._anchor_ops.append(("pin", int(anchor_id), center, float(radius)))
+
+    def release(self, anchor_id: int | None = None) -> None:
+        """Queue the release of anchor `anchor_id` (None: of all anchors)."""
+        with self._lock:
+            self._anchor_ops.append(("release", anchor_id))
+
+    def set_tool_mode(self, mode: str) -> None:
+        """"contact": the tool pushes; "brush": it also grabs the surface it touches and drags it
+        along until the mode is set back (each touch in brush mode starts a new grab)."""
+        if mode not in ("contact", "brush"):
+            raise GfemError(f"tool mode is {mode!r}; allowed: contact, brush")
+        with self._lock:
+            self._anchor_ops.append(("mode", mode))
+
     # -- the step (one thread) ---------------------------------------------------------------
     def reset(self) -> None:
         """Back to the rest state: no damage, no motion, tool parked where it was set."""
         self.state.assign(self._rest)
         self._next.assign(self._rest)
+        if self.model.plasticity is not None:
+            self.model.plasticity.reset()
         # A new version makes the multigrid re-check the (now empty) damage and undo its splits.
         self.state.damage_version = self._next.damage_version = getattr(self, "_version", 0) + 1
         self._version = self.state.damage_version
         with self._lock:
             self._pose = (self.tool.position.copy(), self.tool.orientation.copy())
             self._cuts = []
+            self._anchor_ops = []
+        self.attachments.release()
+        self.attachments.end_grab()
+        self.control.set_springs([], [], [])
         self.time = 0.0
         self.steps = 0
         self.topology_version = 0
@@ -159,11 +204,14 @@ class Simulation:
         t0 = time.perf_counter()
         with self._lock:
             (p, q), cuts, self._cuts = self._pose, self._cuts, []
+            anchor_ops, self._anchor_ops = self._anchor_ops, []
         cut_count = sum(cut_polyline(self.model, self.state, *c) for c in cuts)
         self.applied_cuts = cuts  # (polyline, direction, depth) of this step, for recording
         self.step_pose = (p, q)
         self.tool = replace(self.tool, position=p, orientation=q)
         self.control.set_tools([self.tool])
+        self.applied_anchor_ops = anchor_ops  # for recording, like the cuts
+        events = self._attach(anchor_ops)
         solver, rolled_back, recovered = self.solver, False, True
         solver.step(self.state, self._next, self.control, self.dt)
         if not self._sane(solver, self.state, self._next):
@@ -201,8 +249,66 @@ class Simulation:
             time=self.time, step_ms=1e3 * (time.perf_counter() - t0), local_model_ms=local_ms,
             damaged_edges=damaged, cut_edges=cut_count, topology_changed=changed,
             residual=residual, finite=bool(np.all(np.isfinite(force))), force=force[0],
-            rolled_back=rolled_back, recovered=recovered,
+            anchor_events=events, rolled_back=rolled_back, recovered=recovered,
         )
+
+    def _attach(self, ops) -> list[str]:
+        """Apply queued anchor/mode requests, start a brush grab on touch, and put the springs
+        (targets at the end-of-step tool pose) into the control. Returns what happened."""
+        a, events = self.attachments, []
+        positions = None
+        for op in ops:
+            if op[0] == "pin":
+                _, anchor_id, center, radius = op
+                old = a.anchors.get(anchor_id)
+                if old is not None and old.radius == radius:
+                    a.move(anchor_id, center)
+                    events.append(f"anchor {anchor_id}: moved to {np.round(center, 6).tolist()}")
+                    continue
+                positions = self.positions() if positions is None else positions
+                try:
+                    count = a.pin(anchor_id, center, radius, positions)
+                    events.append(f"anchor {anchor_id}: pinned {count} nodes within {radius} m of {np.round(center, 6).tolist()}")
+                except GfemError as exc:
+                    events.append(f"not pinned: {exc}")
+            elif op[0] == "release":
+                count = a.release(op[1])
+                events.append(f"anchor {'all' if op[1] is None else op[1]}: released {count}")
+            elif op[0] == "mode" and op[1] != self.tool_mode:
+                self.tool_mode = op[1]
+                if op[1] == "contact" and a.grab is not None:
+                    a.end_grab()
+                    events.append("brush: released")
+                events.append(f"tool mode: {op[1]}")
+        if self.tool_mode == "brush" and a.grab is None:
+            positions = self.positions() if positions is None else positions
+            count = a.start_grab(self.tool, positions, self.brush_reach)
+            if count:
+                events.append(f"brush: grabbed {count} nodes")
+        if a.anchors or a.grab is not None or self.control.spring_count:
+            self.control.set_springs(*a.springs(self.tool), grab=a.grab_springs(self.tool))
+        return events
+
+    def export(self, directory, stem: str = "sculpt", surface_format: str = ".obj") -> dict:
+        """Write the current tet mesh (`<stem>.vtu`, meshio: deformed positions, displacement,
+        damage, plastic strain) and the watertight visual surface (`<stem><surface_format>`,
+        trimesh) into `directory`. The .vtu loads back as a scene mesh (`mesh: {type: file}`):
+        the sculpted shape becomes a new scene's rest shape. Returns the paths and whether the
+        written surface is watertight."""
+        from pathlib import Path
+
+        from .visual import export_surface, export_tet_mesh
+
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        positions = self.positions()
+        tets, surface = directory / f"{stem}.vtu", directory / f"{stem}{surface_format}"
+        plastic = self.model.plasticity.plastic_strain() if self.model.plasticity is not None else None
+        export_tet_mesh(tets, self.model.mesh, positions, self.state.damage.numpy() != 0, plastic)
+        export_surface(surface, self.visual, positions)
+        mesh = self.visual.to_trimesh(positions)
+        return {"tet_mesh": str(tets), "surface": str(surface), "watertight": bool(mesh.is_watertight),
+                "tets": self.model.tet_count, "triangles": int(len(self.visual.triangles)), "time": self.time}
 
     def _sane(self, solver, before: State, after: State) -> bool:
         """False if the step before -> after diverged (see the class docstring)."""

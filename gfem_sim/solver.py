@@ -18,6 +18,7 @@ import numpy as np
 import warp as wp
 
 from . import assembly
+from .attachments import accumulate_attachments
 from .contact import accumulate_contact, contact_wrench
 from .elasticity import evaluate_elements
 from .errors import SolverError
@@ -104,7 +105,7 @@ class SolverImplicit:
             raise SolverError(f"dt is {dt} s; it must be > 0")
         state_out.damage_version = state_in.damage_version  # host-side bookkeeping, outside any graph
         if self.use_cuda_graph:
-            key = (state_in.positions.ptr, state_out.positions.ptr, id(control), control.tool_count, float(dt))
+            key = (state_in.positions.ptr, state_out.positions.ptr, id(control), control.tool_count, control.spring_count > 0, float(dt))
             graph = self._graphs.get(key)
             if graph is None:
                 with wp.ScopedCapture(device=self.model.device, force_module_load=True) as capture:
@@ -123,6 +124,8 @@ class SolverImplicit:
         wp.copy(state_out.cut_parameter, state_in.cut_parameter)
         if self.fracture is not None:
             self.fracture.apply(state_in.positions, state_out.damage)
+        if model.plasticity is not None:  # plastic flow on the same start-of-step state
+            model.plasticity.apply(state_in.positions, state_out.damage)
         self._damage = state_out.damage
         wp.launch(assembly.begin_step, dim=n, inputs=[state_in.velocities, model.fixed, control.fixed_velocity], outputs=[self.v_k], device=device)
         size = _body_size(model)
@@ -189,19 +192,29 @@ class SolverImplicit:
         )
 
     def _contact(self, x, hessian_scale, blocks, control) -> None:
-        """Contact energy, force and stiffness of `control`'s tools at x (linearised there, so
-        its K w term vanishes: w = 0)."""
+        """Contact energy, force and stiffness of `control`'s tools and springs (anchors, grab) at
+        x (linearised there, so their K w term vanishes: w = 0)."""
         model = self.model
-        if control is None or control.tool_count == 0:
+        if control is None:
             return
-        wp.launch(
-            accumulate_contact,
-            dim=model.node_count,
-            inputs=[x, self._zeros, model.contact_area, model.fixed, model.diag_index, control.tool_data, control.tool_count,
-                    int(self._project), hessian_scale],
-            outputs=[self.energy, self.f_int, self.kw, blocks],
-            device=model.device,
-        )
+        if control.tool_count:
+            wp.launch(
+                accumulate_contact,
+                dim=model.node_count,
+                inputs=[x, self._zeros, model.contact_area, model.fixed, model.diag_index, control.tool_data, control.tool_count,
+                        int(self._project), hessian_scale],
+                outputs=[self.energy, self.f_int, self.kw, blocks],
+                device=model.device,
+            )
+        if control.spring_count:
+            wp.launch(
+                accumulate_attachments,
+                dim=control.spring_node.shape[0],
+                inputs=[x, control.spring_node, control.spring_target, control.spring_stiffness, control.spring_count_device,
+                        model.fixed, model.diag_index, hessian_scale],
+                outputs=[self.energy, self.f_int, blocks],
+                device=model.device,
+            )
 
     def _evaluate(self, x, w, hessian_scale, blocks, damage=None, control=None):
         """Elastic (and, with a control holding tools, contact) energy, force, K w and K blocks."""
@@ -235,7 +248,14 @@ class SolverImplicit:
             device=model.device,
         )
         n = control.tool_count
-        return force.numpy()[:n], torque.numpy()[:n], node_force.numpy()
+        force, torque, node_force = force.numpy()[:n], torque.numpy()[:n], node_force.numpy()
+        if control.grab is not None and n:  # the brush's springs pull on tool 0: k (x - target)
+            nodes, targets, k = control.grab
+            pull = k[:, None] * (state.positions.numpy()[nodes] - targets)
+            force[0] += pull.sum(axis=0)
+            torque[0] += np.cross(targets - control.tools[0].position, pull).sum(axis=0)
+            np.add.at(node_force, nodes, -pull)
+        return force, torque, node_force
 
     #: Default `contact_stiffness` method of this solver class.
     contact_method = "pcg"
@@ -324,6 +344,11 @@ class SolverImplicit:
         wp.launch(contact_node_stiffness, dim=n, inputs=[state.positions, model.contact_area, model.fixed, control.tool_data, tool],
                   outputs=[Kc, points], device=device)
         Kc_np = Kc.numpy()
+        points_np = points.numpy()
+        if control.grab is not None and tool == 0:  # grabbed nodes: d(spring force)/d(tool motion) = k I
+            nodes, targets, k = control.grab
+            np.add.at(Kc_np, nodes, k[:, None, None] * np.eye(3))
+            points_np[nodes] = targets
         active = np.flatnonzero(np.abs(Kc_np).reshape(n, -1).max(axis=1) > 0.0)
         p = control.tools[tool].position
         K = np.zeros((3, 3))
@@ -343,7 +368,7 @@ class SolverImplicit:
                        control, state.velocities, force_scale=dt, inertia_scale=1.0)
         free = (~model.constrained).astype(np.float64)
         pushes = [Kc_np[:, :, a] * free for a in range(3)]  # force on each node per unit tool motion along a
-        lever = points.numpy()[active] - p
+        lever = points_np[active] - p
         if method == "pcg":
             stiffness_tol = self.contact_stiffness_tol if stiffness_tol is None else stiffness_tol
             stiffness_tol = np.inf if stiffness_tol is None else float(stiffness_tol)
@@ -678,14 +703,18 @@ class SolverGalerkinMG(SolverImplicit):
         (`hierarchy.rebuild_for_damage`), so the coarse levels never glue a crack shut. The
         samples are kept, so this is a reassignment, not a rebuild; it runs only when the
         damage changed (a one-integer device read per step tells).
+    clustering: "geodesic" (the paper's) or "euclidean", the distances handles are sampled and
+        assigned by (`hierarchy.build_hierarchy`); euclidean is a contrast that lets one handle
+        glue together parts that are close in space but not along the body.
     """
 
     name = "multigrid"
 
-    def __init__(self, model, grid: str = "50/all", options: MultigridOptions | str = "paper", split_handles: bool = True, **kwargs):
+    def __init__(self, model, grid: str = "50/all", options: MultigridOptions | str = "paper", split_handles: bool = True,
+                 clustering: str = "geodesic", **kwargs):
         options = PRESETS[options] if isinstance(options, str) else options
         self.options = options
-        self.base_hierarchy = self.hierarchy = build_hierarchy(model.mesh, model.fixed_mask, model.pattern, grid)
+        self.base_hierarchy = self.hierarchy = build_hierarchy(model.mesh, model.fixed_mask, model.pattern, grid, clustering)
         self.split_handles = split_handles
         self._damage_seen = 0
         self._version_seen = 0
@@ -701,7 +730,7 @@ class SolverGalerkinMG(SolverImplicit):
     def _follow_damage(self, state: State) -> None:
         # Without stress fracture only cuts change the damage, and they bump damage_version:
         # then no device read is needed (it would cost a synchronisation every step).
-        if self.model.fracture is None and state.damage_version == self._version_seen:
+        if not self.model.can_break and state.damage_version == self._version_seen:
             return
         self._version_seen = state.damage_version
         count = count_nonzero(state.damage, self._counter)

@@ -60,6 +60,9 @@ class Control:
     external_force: force applied to each node besides gravity [N], shape (node_count,), vec3d.
     tools: rigid tools (contact.Tool) at their pose for the END of the step (backward Euler:
     the contact is evaluated where the tool will be); set with `set_tools`.
+    springs: anchor and grab springs (attachments.py) with their end-of-step targets; set with
+    `set_springs`. Fixed-size device arrays (capacity: one per node plus the grab's), so a
+    captured CUDA graph stays valid while their contents change.
     """
 
     def __init__(self, model):
@@ -70,6 +73,31 @@ class Control:
         self.tool_data = wp.zeros(MAX_TOOLS, dtype=ToolData, device=model.device)
         self.tool_count = 0
         self.tools = []
+        capacity = 2 * model.node_count  # a node may be both anchored and grabbed
+        self.spring_node = wp.zeros(capacity, dtype=wp.int32, device=model.device)
+        self.spring_target = wp.zeros(capacity, dtype=wp.vec3d, device=model.device)
+        self.spring_stiffness = wp.zeros(capacity, dtype=wp.float64, device=model.device)
+        self.spring_count_device = wp.zeros(1, dtype=wp.int32, device=model.device)
+        self.spring_count = 0
+        self.grab = None
+        """(nodes, targets, stiffness) of the springs tool 0 holds (its brush grab), or None: their
+        reaction is part of that tool's wrench."""
+
+    def set_springs(self, nodes, targets, stiffness, grab=None) -> None:
+        """Zero-rest-length springs [N/m] between `nodes` (k,) and `targets` (k, 3) [m] for the next
+        step; `grab`: the (nodes, targets, stiffness) among them that tool 0 holds."""
+        nodes = np.asarray(nodes, np.int32)
+        k = int(nodes.shape[0])
+        if k > self.spring_node.shape[0]:
+            raise ValueError(f"at most {self.spring_node.shape[0]} springs, got {k}")
+        if k:
+            device = self.spring_node.device
+            wp.copy(self.spring_node, wp.array(nodes, dtype=wp.int32, device=device), count=k)
+            wp.copy(self.spring_target, wp.array(np.asarray(targets, np.float64), dtype=wp.vec3d, device=device), count=k)
+            wp.copy(self.spring_stiffness, wp.array(np.asarray(stiffness, np.float64), dtype=wp.float64, device=device), count=k)
+        self.spring_count_device.fill_(k)
+        self.spring_count = k
+        self.grab = grab if grab is not None and len(grab[0]) else None
 
     def set_tools(self, tools) -> None:
         """The tools of the next step (at most MAX_TOOLS), with their end-of-step poses."""

@@ -783,12 +783,13 @@ def export_surface(path, surface: VisualSurface, positions) -> None:
     surface.to_trimesh(positions).export(path, file_type=SURFACE_FORMATS[suffix])
 
 
-def export_tet_mesh(path, mesh: TetMesh, positions, damaged=None) -> None:
+def export_tet_mesh(path, mesh: TetMesh, positions, damaged=None, plastic_strain=None) -> None:
     """Write the deformed tet mesh with meshio (format from the extension, e.g. .vtu, .vtk, .msh).
 
     positions: (n, 3) node positions [m]. damaged: optional (E,) bool over mesh.edges.
     Point data "displacement" (n, 3) [m]; cell data "damaged_edges" (m,) int32, the number of
-    damaged edges of each tet (0 everywhere without `damaged`).
+    damaged edges of each tet (0 everywhere without `damaged`); with `plastic_strain` (m,) also
+    cell data "plastic_strain" (the accumulated equivalent plastic strain, plasticity.py).
     """
     mesh = _checked_mesh(mesh)
     positions = _checked_positions(positions, mesh.node_count)
@@ -800,6 +801,11 @@ def export_tet_mesh(path, mesh: TetMesh, positions, damaged=None) -> None:
         point_data={"displacement": positions - mesh.vertices},
         cell_data={"damaged_edges": [count]},
     )
+    if plastic_strain is not None:
+        alpha = np.asarray(plastic_strain, np.float64)
+        if alpha.shape != (mesh.tet_count,):
+            raise MeshError(f"plastic_strain has shape {alpha.shape}, expected ({mesh.tet_count},)")
+        out.cell_data["plastic_strain"] = [alpha]
     try:
         meshio.write(path, out)
     except SystemExit:  # meshio exits when it cannot deduce the format from the extension
