@@ -247,8 +247,8 @@ class GfemNode(Node):
     def _on_save(self, request, response):
         done, result = threading.Event(), {}
         self._save_request = (done, result)
-        if not done.wait(timeout=30.0):
-            response.success, response.message = False, "save timed out (simulation thread busy)"
+        if not self._wait_for_simulation(done):
+            response.success, response.message = False, "save timed out (simulation thread busy or stopping)"
         elif "error" in result:
             response.success, response.message = False, result["error"]
         else:
@@ -266,9 +266,18 @@ class GfemNode(Node):
     def _on_reset(self, request, response):
         done = threading.Event()
         self._reset_request = done
-        response.success = done.wait(timeout=30.0)
-        response.message = "reset to the rest state" if response.success else "reset timed out (simulation thread busy)"
+        response.success = self._wait_for_simulation(done)
+        response.message = "reset to the rest state" if response.success else "reset timed out (simulation thread busy or stopping)"
         return response
+
+    def _wait_for_simulation(self, done: threading.Event, timeout: float = 30.0) -> bool:
+        """Wait (in the executor thread) for the simulation thread to serve a request, but not
+        past a shutdown: a SIGINT must not wait out the timeout inside a service callback."""
+        deadline = time.monotonic() + timeout
+        while not done.wait(timeout=0.1):
+            if self._stop.is_set() or not self.context.ok() or time.monotonic() > deadline:
+                return False
+        return True
 
     def _pose_gate(self) -> PoseGate:
         p = self.params
