@@ -29,7 +29,17 @@ import warp as wp
 from .elasticity import free_projection
 from .errors import GfemError
 
-__all__ = ["Anchor", "Attachments", "Grab", "accumulate_attachments"]
+__all__ = ["Anchor", "Attachments", "Grab", "accumulate_attachments", "checked_sphere"]
+
+
+def checked_sphere(center, radius) -> tuple[np.ndarray, float]:
+    """An anchor's centre [m] (3,) and radius [m], or GfemError saying what is wrong."""
+    center = np.asarray(center, float)
+    if center.shape != (3,) or not np.all(np.isfinite(center)):
+        raise GfemError(f"anchor centre must be 3 finite numbers, got {center.tolist()}")
+    if not (np.isfinite(radius) and radius > 0):
+        raise GfemError(f"anchor radius is {radius}; it must be a positive length [m]")
+    return center, float(radius)
 
 
 @wp.kernel
@@ -99,20 +109,19 @@ class Attachments:
         self.free = ~model.fixed_mask
         self.anchors: dict[int, Anchor] = {}
         self.grab: Grab | None = None
+        self.version = 0
+        """Bumped by every change of the anchors or the grab (a static set needs no new upload)."""
 
     # -- anchors ---------------------------------------------------------------------------------
     def pin(self, anchor_id: int, center, radius: float, positions: np.ndarray) -> int:
         """Pin the free nodes within `radius` [m] of `center` [m] where they are now (replacing an
         anchor of the same id); returns how many. GfemError when the sphere holds no node."""
-        center = np.asarray(center, float)
-        if center.shape != (3,) or not np.all(np.isfinite(center)):
-            raise GfemError(f"anchor centre must be 3 finite numbers, got {center.tolist()}")
-        if not (np.isfinite(radius) and radius > 0):
-            raise GfemError(f"anchor radius is {radius}; it must be a positive length [m]")
+        center, radius = checked_sphere(center, radius)
         inside = np.flatnonzero((np.linalg.norm(positions - center, axis=1) <= radius) & self.free)
         if not inside.size:
             raise GfemError(f"anchor {anchor_id}: no free node within {radius} m of {center.tolist()}")
-        self.anchors[int(anchor_id)] = Anchor(inside, positions[inside].copy(), center, float(radius))
+        self.anchors[int(anchor_id)] = Anchor(inside, positions[inside].copy(), center, radius)
+        self.version += 1
         return int(inside.size)
 
     def move(self, anchor_id: int, center) -> None:
@@ -123,14 +132,17 @@ class Attachments:
         center = np.asarray(center, float)
         anchor.targets = anchor.targets + (center - anchor.center)
         anchor.center = center
+        self.version += 1
 
     def release(self, anchor_id: int | None = None) -> int:
         """Release one anchor (None: all); returns how many anchors were released."""
         if anchor_id is None:
             count = len(self.anchors)
             self.anchors.clear()
-            return count
-        return int(self.anchors.pop(int(anchor_id), None) is not None)
+        else:
+            count = int(self.anchors.pop(int(anchor_id), None) is not None)
+        self.version += count > 0
+        return count
 
     # -- the brush -------------------------------------------------------------------------------
     def start_grab(self, tool, positions: np.ndarray, reach: float) -> int:
@@ -144,9 +156,11 @@ class Attachments:
             return 0
         weights = (1.0 - np.clip(distance[near], 0.0, None) / reach) ** 2
         self.grab = Grab(near, local[near], weights)
+        self.version += 1
         return int(near.size)
 
     def end_grab(self) -> None:
+        self.version += self.grab is not None
         self.grab = None
 
     # -- into the step ---------------------------------------------------------------------------
@@ -159,10 +173,8 @@ class Attachments:
             targets.append(anchor.targets)
             stiffness.append(self.node_stiffness[anchor.nodes])
         if self.grab is not None and tool is not None:
-            g = self.grab
-            nodes.append(g.nodes)
-            targets.append(tool.position + g.offsets @ tool.rotation.T)
-            stiffness.append(g.weights * self.node_stiffness[g.nodes])
+            for part, value in zip((nodes, targets, stiffness), self.grab_springs(tool)):
+                part.append(value)
         if not nodes:
             return np.zeros(0, np.int32), np.zeros((0, 3)), np.zeros(0)
         return np.concatenate(nodes).astype(np.int32), np.concatenate(targets), np.concatenate(stiffness)

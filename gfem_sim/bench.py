@@ -11,6 +11,7 @@ table with --markdown).
 from __future__ import annotations
 
 import json
+import os
 import platform
 import sys
 import time
@@ -73,9 +74,27 @@ def add_parser(sub) -> None:
 
 
 def _device_name(dev) -> str:
+    """The card's name, or the CPU's model and core count (timings on a CPU are only comparable
+    on the same machine)."""
     if dev.is_cuda:
         return dev.name
-    return f"cpu ({platform.processor() or platform.machine()})"
+    model = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), "")
+    except OSError:
+        pass
+    return f"cpu ({model or platform.processor() or platform.machine()}, {os.cpu_count()} cores)"
+
+
+def write_csv(rows, path) -> None:
+    """Rows (dicts) as CSV, one column per key any row has, in first-seen order."""
+    import csv
+
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(dict.fromkeys(k for r in rows for k in r)))
+        writer.writeheader()
+        writer.writerows(rows)
 
 
 def _one_step_error(scene, model, solver, state, dt, direct_max_dof):

@@ -47,7 +47,6 @@ volume change (of the intact tets), fragment drop over g t^2 / 2 (fragment case;
 
 from __future__ import annotations
 
-import csv
 import json
 import sys
 import time
@@ -55,6 +54,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+
+from .bench import _device_name, write_csv
 
 __all__ = ["CASES", "DEFAULT_METHOD", "METHODS", "add_parser", "bench_stability", "build_case", "energy_budget",
            "inverted_tets", "main", "markdown_table", "run_case", "write_png"]
@@ -403,12 +404,6 @@ def bench_stability(methods=None, cases=None, device=None, log=print) -> list[di
     return rows
 
 
-def _device_name(dev) -> str:
-    from .bench import _device_name as name
-
-    return name(dev)
-
-
 # -- reporting --------------------------------------------------------------------------------
 
 
@@ -500,13 +495,6 @@ def write_png(rows, path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
-
-
-def write_csv(rows, path) -> None:
-    with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["method", "case"])
-        writer.writeheader()
-        writer.writerows(rows)
 
 
 # -- command line -----------------------------------------------------------------------------

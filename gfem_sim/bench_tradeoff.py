@@ -33,7 +33,6 @@ Results and findings: docs/tradeoff.md.
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import sys
@@ -42,6 +41,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+
+from .bench import _device_name, write_csv
 
 __all__ = ["CONFIGS", "DEFAULT_CONFIGS", "REFERENCE", "Scenario", "add_parser", "bench_tradeoff", "build_scenario",
            "explicit_substeps", "main", "markdown_table", "pareto_front", "run_trajectory", "table2_row",
@@ -365,24 +366,6 @@ def bench_tradeoff(scene_name="hanging_sphere", resolution="5k", steps=40, confi
     return rows
 
 
-def _device_name(dev) -> str:
-    """The card's name, or the CPU's model and core count (timings on a CPU are only comparable
-    on the same machine)."""
-    import os
-
-    from .bench import _device_name as name
-
-    if dev.is_cuda:
-        return name(dev)
-    model = ""
-    try:
-        with open("/proc/cpuinfo") as f:
-            model = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), "")
-    except OSError:
-        pass
-    return f"cpu ({model or name(dev)}, {os.cpu_count()} cores)"
-
-
 def _available(config: Config, log) -> bool:
     if config.solver["name"] != "newton_vbd":
         return True
@@ -538,14 +521,6 @@ def markdown_table(rows) -> str:
         lines.append(f"| {label} | {r['step_ms_median']:.2f} | {r['traj_error_max']:.2e} | {r['traj_error_mean']:.2e} | "
                      f"{_metric_text(r)} | {_metric_error_text(r)} | {'**yes**' if r['pareto'] else ''} |")
     return "\n".join(lines)
-
-
-def write_csv(rows, path) -> None:
-    with open(path, "w", newline="") as f:
-        fields = list(dict.fromkeys(k for r in rows for k in r))
-        writer = csv.DictWriter(f, fieldnames=fields)
-        writer.writeheader()
-        writer.writerows(rows)
 
 
 def write_png(rows, path) -> None:

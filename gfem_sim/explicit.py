@@ -115,23 +115,8 @@ class SolverExplicit(SolverImplicit):
         self.substeps = int(substeps)
         self.last_newton_iterations = 0
 
-    def step(self, state_in: State, state_out: State, control: Control, dt: float) -> None:
-        """Advance state_in by dt [s] into state_out in `substeps` explicit substeps."""
-        if not dt > 0.0:
-            raise SolverError(f"dt is {dt} s; it must be > 0")
-        state_out.damage_version = state_in.damage_version
-        if not self.use_cuda_graph:
-            self._explicit_step(state_in, state_out, control, dt)
-            return
-        key = (state_in.positions.ptr, state_out.positions.ptr, id(control), control.tool_count, float(dt))
-        graph = self._graphs.get(key)
-        if graph is None:
-            with wp.ScopedCapture(device=self.model.device, force_module_load=True) as capture:
-                self._explicit_step(state_in, state_out, control, dt)
-            graph = self._graphs[key] = capture.graph
-        wp.capture_launch(graph)
-
-    def _explicit_step(self, state_in, state_out, control, dt):
+    def _step(self, state_in, state_out, control, dt):
+        # SolverImplicit.step checks dt and captures this in a CUDA graph, as for the implicit step.
         wp.copy(state_out.positions, state_in.positions)
         wp.copy(state_out.velocities, state_in.velocities)
         wp.copy(state_out.damage, state_in.damage)
@@ -145,9 +130,8 @@ class SolverExplicit(SolverImplicit):
         model, mat = self.model, self.model.material
         if self.fracture is not None:  # fracture and plastic flow at the substep's start, as the implicit step does
             self.fracture.apply(x, self._damage)
-        plasticity = getattr(model, "plasticity", None)
-        if plasticity is not None:
-            plasticity.apply(x, self._damage)
+        if model.plasticity is not None:
+            model.plasticity.apply(x, self._damage)
         self.energy.zero_()
         self.f_int.zero_()
         self.kw.zero_()

@@ -22,7 +22,7 @@ import numpy as np
 import warp as wp
 
 from . import linalg
-from .attachments import Attachments
+from .attachments import Attachments, checked_sphere
 from .contact import Tool, quaternion_to_matrix
 from .errors import GfemError
 from .fracture import cut_polyline
@@ -153,13 +153,9 @@ class Simulation:
         """Queue an anchor: pin the free nodes within `radius` [m] of `center` [m] where they are
         at the next step. An existing id with the same radius is moved instead (its nodes follow
         its centre: retraction); with another radius it is replaced."""
-        center = np.asarray(center, float)
-        if center.shape != (3,) or not np.all(np.isfinite(center)):
-            raise GfemError(f"anchor centre must be 3 finite numbers, got {center.tolist()}")
-        if not (np.isfinite(radius) and radius > 0):
-            raise GfemError(f"anchor radius is {radius}; it must be a positive length [m]")
+        center, radius = checked_sphere(center, radius)  # refused now, in the caller's thread
         with self._lock:
-            self._anchor_ops.append(("pin", int(anchor_id), center, float(radius)))
+            self._anchor_ops.append(("pin", int(anchor_id), center, radius))
 
     def release(self, anchor_id: int | None = None) -> None:
         """Queue the release of anchor `anchor_id` (None: of all anchors)."""
@@ -191,6 +187,7 @@ class Simulation:
         self.attachments.release()
         self.attachments.end_grab()
         self.control.set_springs([], [], [])
+        self._springs_version = self.attachments.version
         self.time = 0.0
         self.steps = 0
         self.topology_version = 0
@@ -285,8 +282,11 @@ class Simulation:
             count = a.start_grab(self.tool, positions, self.brush_reach)
             if count:
                 events.append(f"brush: grabbed {count} nodes")
-        if a.anchors or a.grab is not None or self.control.spring_count:
+        # Upload only what changed: a grab's targets move with the tool every step, anchors only
+        # when pinned, moved or released.
+        if a.grab is not None or a.version != self._springs_version:
             self.control.set_springs(*a.springs(self.tool), grab=a.grab_springs(self.tool))
+            self._springs_version = a.version
         return events
 
     def export(self, directory, stem: str = "sculpt", surface_format: str = ".obj") -> dict:
