@@ -28,8 +28,7 @@ import numpy as np
 import warp as wp
 
 from . import solver as _solver
-from .contact import accumulate_contact
-from .elasticity import evaluate_elements, free_projection
+from .elasticity import free_projection
 from .errors import SolverError
 from .material import lame_parameters
 from .solver import SolverImplicit
@@ -135,25 +134,9 @@ class SolverExplicit(SolverImplicit):
         self.energy.zero_()
         self.f_int.zero_()
         self.kw.zero_()
-        # w = v: kw = K v, the stiffness-proportional damping force (scaled by beta below).
-        wp.launch(
-            evaluate_elements,
-            dim=model.tet_count,
-            inputs=[x, v, model.tets, model.dm_inv, model.rest_volume, model.mu, model.lam, model.material.model_id,
-                    1, 0.0, model.tet_block_index, model.fixed, model.tet_edges, self._damage,
-                    model.edge_inv_len2, model.edge_stiffness],
-            outputs=[self.energy, self.f_int, self.kw, self._no_blocks],
-            device=model.device,
-        )
-        if control.tool_count:
-            wp.launch(
-                accumulate_contact,
-                dim=model.node_count,
-                inputs=[x, self._zeros, model.contact_area, model.fixed, model.diag_index, control.tool_data,
-                        control.tool_count, 1, 0.0],
-                outputs=[self.energy, self.f_int, self.kw, self._no_blocks],
-                device=model.device,
-            )
+        # w = v: kw = K v, the stiffness-proportional damping force (scaled by beta below); tools and
+        # springs as in the implicit step (SolverImplicit._evaluate, forces only: no blocks).
+        self._evaluate(x, v, 0.0, self._no_blocks, control=control)
         wp.launch(
             symplectic_euler,
             dim=model.node_count,
