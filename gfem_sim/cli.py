@@ -91,16 +91,15 @@ def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, pr
     dt = scene.dt if dt is None else dt
     solver_name = solver or ("direct" if static else scene.solver.get("name", "multigrid"))
     auto = full_scene = None
+    prepare_kernels(dev)
     if solver_name == "auto":  # measure, then simulate the chosen model (maybe a coarser sim mesh)
         from .auto import choose
 
-        prepare_kernels(dev)
         auto = choose(scene, dev, log=_progress if progress else None)
         full_scene, scene = scene, auto.scene
         if progress:
             _progress(f"solver auto: {auto.reason}")
     model = scene.build_model(device=dev)
-    prepare_kernels(dev)
     if auto is not None:
         from .scene import solver_from_config
 
