@@ -11,6 +11,4 @@ timeout 300 python3 -m gfem_sim.cli bench step --device cuda --resolutions 35k,1
   --steps 200 --out "$OUT/bench_step_gpu.json" --markdown "$OUT/bench_step_gpu.md" 2>&1 | quiet
 echo "=== profile" | tee -a "$OUT/log.txt"
 timeout 200 python3 -m benchmarks.profile_step --device cuda --resolutions 35k,160k --grids 50/all,50/1000/all \
-  --repeats 100 --out "$OUT/profile_gpu.json" 2>&1 | grep -o '"step_ms": [0-9.]*\|"grid": "[^"]*"\|"tet_count": [0-9]*' | paste - - - | tee -a "$OUT/log.txt"
-echo "=== palpation (node default, 35k)" | tee -a "$OUT/log.txt"
-timeout 100 python3 -m benchmarks.palpation --device cuda --resolution 35k --no-reference --out "$OUT/palpation_35k_gpu" 2>&1 | grep "ms/step" | tee -a "$OUT/log.txt"
+  --repeats 100 --out "$OUT/profile_gpu.json" 2>&1 | grep -v "^Module" | tee "$OUT/profile_log.txt" | grep -o '"step_ms": [0-9.]*\|"grid": "[^"]*"\|"tet_count": [0-9]*' | paste - - - | tee -a "$OUT/log.txt"

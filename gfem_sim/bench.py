@@ -97,6 +97,38 @@ def write_csv(rows, path) -> None:
         writer.writerows(rows)
 
 
+def compute_quietly(compute, log):
+    """`compute()` with stdout sent to stderr (Warp's messages must not mix with --json), a
+    ValueError (bad arguments) raised as GfemError, and its wall time logged."""
+    import contextlib
+
+    from .errors import GfemError
+
+    t0 = time.perf_counter()
+    with contextlib.redirect_stdout(sys.stderr):
+        try:
+            result = compute()
+        except ValueError as exc:
+            raise GfemError(str(exc)) from None
+    log(f"[gfem] bench: {time.perf_counter() - t0:.0f} s")
+    return result
+
+
+def write_outputs(args, result, table: str, png=None, csv: bool = True) -> int:
+    """What every bench writes: --out JSON, --csv (if `csv`), --png through `png(result, path)`,
+    --markdown; then the table (or with --json the result) on stdout."""
+    if getattr(args, "out", None):
+        Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+    if getattr(args, "csv", None) and csv:
+        write_csv(result, args.csv)
+    if getattr(args, "png", None) and png is not None:
+        png(result, args.png)
+    if getattr(args, "markdown", None):
+        Path(args.markdown).write_text(table + "\n")
+    print(json.dumps(result, indent=2) if args.json else table)
+    return 0
+
+
 def _one_step_error(scene, model, solver, state, dt, direct_max_dof):
     """Relative position error of one step of `solver` against the converged reference step."""
     from .solver import SolverDirect, SolverImplicit
@@ -356,8 +388,6 @@ def markdown_table(rows) -> str:
 
 def main(args) -> int:
     log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
-    import contextlib
-
     if args.bench == "stability":
         from .bench_stability import main as stability_main
 
@@ -366,20 +396,15 @@ def main(args) -> int:
         from .bench_tradeoff import main as tradeoff_main
 
         return tradeoff_main(args)
-    with contextlib.redirect_stdout(sys.stderr):
-        if args.bench == "wrench":
-            rows = bench_wrench(args.resolution, args.grid, args.preset, args.device, args.steps, args.warmup, log, args.direct_every)
-            table = wrench_markdown(rows)
-        elif args.bench == "fracture":
-            rows = bench_fracture(args.cases.split(","), args.preset, args.device, args.steps, args.warmup, log)
-            table = fracture_markdown(rows)
-        else:
-            rows = bench_step(args.scene, args.resolutions.split(","), args.grids.split(","), args.preset, args.device,
-                              args.steps, args.warmup, args.direct_max_dof, log, args.max_reference_dof)
-            table = markdown_table(rows)
-    if args.out:
-        Path(args.out).write_text(json.dumps(rows, indent=2))
-    if args.markdown:
-        Path(args.markdown).write_text(table + "\n")
-    print(json.dumps(rows, indent=2) if args.json else table)
-    return 0
+    if args.bench == "wrench":
+        rows = compute_quietly(lambda: bench_wrench(args.resolution, args.grid, args.preset, args.device, args.steps,
+                                                    args.warmup, log, args.direct_every), log)
+        return write_outputs(args, rows, wrench_markdown(rows))
+    if args.bench == "fracture":
+        rows = compute_quietly(lambda: bench_fracture(args.cases.split(","), args.preset, args.device, args.steps,
+                                                      args.warmup, log), log)
+        return write_outputs(args, rows, fracture_markdown(rows))
+    rows = compute_quietly(lambda: bench_step(args.scene, args.resolutions.split(","), args.grids.split(","), args.preset,
+                                              args.device, args.steps, args.warmup, args.direct_max_dof, log,
+                                              args.max_reference_dof), log)
+    return write_outputs(args, rows, markdown_table(rows))

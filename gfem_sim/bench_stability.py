@@ -47,15 +47,13 @@ volume change (of the intact tets), fragment drop over g t^2 / 2 (fragment case;
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 
-from .bench import _device_name, write_csv
+from .bench import _device_name, compute_quietly, write_outputs
 
 __all__ = ["CASES", "DEFAULT_METHOD", "METHODS", "add_parser", "bench_stability", "build_case", "energy_budget",
            "inverted_tets", "main", "markdown_table", "run_case", "write_png"]
@@ -513,26 +511,6 @@ def add_parser(bsub) -> None:
 
 
 def main(args) -> int:
-    import contextlib
-
-    from .errors import GfemError
-
     log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
-    t0 = time.perf_counter()
-    with contextlib.redirect_stdout(sys.stderr):  # Warp's messages must not mix with the JSON
-        try:
-            rows = bench_stability(args.methods.split(","), args.cases.split(","), args.device, log)
-        except ValueError as exc:
-            raise GfemError(str(exc)) from None
-    log(f"[gfem] stability map: {len(rows)} runs in {time.perf_counter() - t0:.0f} s")
-    table = markdown_table(rows)
-    if args.out:
-        Path(args.out).write_text(json.dumps(rows, indent=2) + "\n")
-    if args.csv:
-        write_csv(rows, args.csv)
-    if args.png:
-        write_png(rows, args.png)
-    if args.markdown:
-        Path(args.markdown).write_text(table + "\n")
-    print(json.dumps(rows, indent=2) if args.json else table)
-    return 0
+    rows = compute_quietly(lambda: bench_stability(args.methods.split(","), args.cases.split(","), args.device, log), log)
+    return write_outputs(args, rows, markdown_table(rows), png=write_png)

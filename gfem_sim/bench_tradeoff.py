@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bench import _device_name, write_csv
+from .bench import _device_name, compute_quietly, write_csv, write_outputs
 
 __all__ = ["CONFIGS", "DEFAULT_CONFIGS", "REFERENCE", "Scenario", "add_parser", "bench_tradeoff", "build_scenario",
            "explicit_substeps", "main", "markdown_table", "pareto_front", "run_trajectory", "table2_row",
@@ -645,33 +645,16 @@ def add_parser(bsub) -> None:
 
 
 def main(args) -> int:
-    import contextlib
-
-    from .errors import GfemError
-
     log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
-    t0 = time.perf_counter()
-    with contextlib.redirect_stdout(sys.stderr):  # Warp's messages must not mix with the JSON
-        try:
-            if args.from_json:
-                result = json.loads(Path(args.from_json).read_text())
-            elif args.table2:
-                result = table2_row(args.resolution, args.steps, args.table2_configs.split(","), args.device, log)
-            else:
-                result = bench_tradeoff(args.scene, args.resolution, args.steps, args.configs.split(","), args.device, args.dt,
-                                        args.depth, args.tool_radius, log)
-        except ValueError as exc:
-            raise GfemError(str(exc)) from None
-    log(f"[gfem] tradeoff: {time.perf_counter() - t0:.0f} s")
-    args.table2 = args.table2 or isinstance(result, dict)  # a Table 2 result read back
-    table = table2_markdown(result) if args.table2 else markdown_table(result)
-    if args.out:
-        Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
-    if args.csv and not args.table2:
-        write_csv(result, args.csv)
-    if args.png and not args.table2:
-        write_png(result, args.png)
-    if args.markdown:
-        Path(args.markdown).write_text(table + "\n")
-    print(json.dumps(result, indent=2) if args.json else table)
-    return 0
+    if args.from_json:
+        result = json.loads(Path(args.from_json).read_text())
+    elif args.table2:
+        result = compute_quietly(lambda: table2_row(args.resolution, args.steps, args.table2_configs.split(","),
+                                                    args.device, log), log)
+    else:
+        result = compute_quietly(lambda: bench_tradeoff(args.scene, args.resolution, args.steps, args.configs.split(","),
+                                                        args.device, args.dt, args.depth, args.tool_radius, log), log)
+    table2 = args.table2 or isinstance(result, dict)  # a Table 2 result read back
+    if table2:
+        return write_outputs(args, result, table2_markdown(result), csv=False)
+    return write_outputs(args, result, markdown_table(result), png=write_png)

@@ -292,6 +292,8 @@ def _mapping(value, where: str, allowed: set | None = None) -> dict:
 
 
 def _resolution(value, where: str = "resolution") -> int:
+    if isinstance(value, str) and value.strip().isdigit():  # a tet count from the command line
+        value = int(value)
     if isinstance(value, str):
         if value not in RESOLUTIONS:
             raise SceneError(f"{where} is {_show(value)}; use one of {', '.join(RESOLUTIONS)} or an integer tet count")
