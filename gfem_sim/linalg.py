@@ -14,11 +14,14 @@ import numpy as np
 
 import warp as wp
 
+from .errors import SolverError
+
 __all__ = [
     "mat12d",
     "vec12d",
     "block_inverse_diagonal",
     "chunk_ranges",
+    "row_tasks",
     "FixedIterationCG",
     "count_nonzero",
     "dot",
@@ -446,27 +449,32 @@ _SCRATCH = {}
 _ROW_TASKS = weakref.WeakKeyDictionary()
 
 
-def _row_tasks(A):
-    """(owner, start, end, first) of A's block rows cut into chunks of CHUNK12 blocks, cached per
-    matrix object: its pattern is fixed once built (a handle rebuild makes a new matrix, which
-    may reuse the old one's memory, so a cache keyed by address would go stale)."""
+def row_tasks(A):
+    """(owner, start, end, first) of A's block rows cut into chunks of CHUNK12 blocks, and A's
+    A x scratch, cached per matrix object: its pattern is fixed once built (a handle rebuild makes
+    a new matrix, which may reuse the old one's memory, so a cache keyed by address would go
+    stale). Call it when the matrix is built: computing them reads A's offsets back to the host,
+    which a CUDA graph capture cannot do."""
     tasks = _ROW_TASKS.get(A)
     if tasks is None:
+        if A.device.is_cuda and A.device.is_capturing:
+            raise SolverError("internal: row tasks of a 12-DOF matrix first asked for during a CUDA graph capture; "
+                              "call linalg.row_tasks(A) where the matrix is built")
         offsets = A.offsets.numpy()[: A.nrow + 1]
         owner, start, end = chunk_ranges(offsets, CHUNK12)
         first = (start == offsets[owner]).astype(np.int32)
         tasks = tuple(wp.array(a, dtype=wp.int32, device=A.device) for a in (owner, start, end, first))
         _ROW_TASKS[A] = tasks
+        key = (A.nrow, str(A.device))
+        if key not in _SCRATCH:
+            _SCRATCH[key] = wp.zeros((A.nrow, 12), dtype=wp.float64, device=A.device)
     return tasks
 
 
 def _apply12(A, x: wp.array) -> wp.array:
     """A x for 12x12 blocks, row-parallel, into a cached (n, 12) scratch array."""
-    key = (A.nrow, str(A.device))
-    if key not in _SCRATCH:
-        _SCRATCH[key] = wp.zeros((A.nrow, 12), dtype=wp.float64, device=A.device)
-    ax = _SCRATCH[key]
-    owner, start, end, _ = _row_tasks(A)
+    owner, start, end, _ = row_tasks(A)
+    ax = _SCRATCH[(A.nrow, str(A.device))]
     ax.zero_()
     wp.launch(_rows12_matvec, dim=(owner.shape[0], 12), inputs=[owner, start, end, A.columns, A.values.view(wp.float64), x.view(wp.float64)],
               outputs=[ax], device=A.device)
@@ -493,7 +501,7 @@ class RowParallelCG12:
 
     def solve(self, A, dinv, b, x) -> None:
         n, dev = A.nrow, A.device
-        owner, start, end, first = _row_tasks(A)
+        owner, start, end, first = row_tasks(A)
         tasks = owner.shape[0]
         values = A.values.view(wp.float64)
         D, b2, x2 = dinv.view(wp.float64), b.view(wp.float64), x.view(wp.float64)

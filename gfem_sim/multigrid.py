@@ -233,6 +233,7 @@ class _CoarseLevel:
         if diag.shape[0] != n:
             raise SolverError("internal: a coarse handle has no diagonal block")
         self.diag_index = wp.array(diag.astype(np.int32), dtype=wp.int32, device=device)
+        linalg.row_tasks(self.A)  # now: a CUDA graph capture of the step cannot read the pattern back
         self.flat_values = self.A.values.view(wp.float64)  # (nnz, 12, 12)
         self.handle_of = wp.array(level.handle_of, dtype=wp.int32, device=device)
         self.gather = _Tasks(level.gather_offsets, level.gather_blocks, chunk, device)

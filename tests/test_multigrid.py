@@ -129,3 +129,15 @@ def test_hierarchy_samples_and_geodesic_assignment(sphere_model):
 def test_bad_grid_names_the_problem(grid, message):
     with pytest.raises(SolverError, match=message):
         parse_grid(grid, node_count=1000)
+
+
+def test_coarse_matrices_are_ready_for_a_cuda_graph_capture(sphere_model):
+    """Every coarse operator's row tasks exist once the solver is built: a CUDA graph capture of
+    the step cannot read a matrix pattern back to the host (on cuda, the first captured step
+    failed with CUDA error 906 while these were computed lazily)."""
+    from gfem_sim import linalg
+
+    solver = SolverGalerkinMG(sphere_model, grid="3/12/all")
+    assert len(solver.linear.levels) == 2  # a handle rebuild builds a new GalerkinMultigrid the same way
+    for lvl in solver.linear.levels:
+        assert lvl.A in linalg._ROW_TASKS
