@@ -24,7 +24,7 @@ def _timed(fn, device, repeats):
     wp.synchronize_device(device)
     graph = None
     if device.is_cuda:
-        with wp.ScopedCapture(device=device, force_module_load=True) as cap:
+        with wp.ScopedCapture(device=device) as cap:
             fn()
         graph = cap.graph
     times = []

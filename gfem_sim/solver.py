@@ -108,7 +108,11 @@ class SolverImplicit:
             key = (state_in.positions.ptr, state_out.positions.ptr, id(control), control.tool_count, control.spring_count > 0, float(dt))
             graph = self._graphs.get(key)
             if graph is None:
-                with wp.ScopedCapture(device=self.model.device, force_module_load=True) as capture:
+                # Warp's default module loading: on drivers >= CUDA 12.3 a module loads when first
+                # launched, even mid-capture. force_module_load=True would compile every module
+                # the process declares first: with newton imported (the VBD peer) that is
+                # hundreds, minutes of compilation (seen on the H100: the sweep stalled there).
+                with wp.ScopedCapture(device=self.model.device) as capture:
                     self._step(state_in, state_out, control, dt)
                 graph = self._graphs[key] = capture.graph
             wp.capture_launch(graph)

@@ -85,3 +85,33 @@ def test_chunk_ranges_cover_each_range_exactly():
         pieces = [(s, e) for o, s, e in zip(owner, start, end) if o == k]
         covered = [i for s, e in pieces for i in range(s, e)]
         assert covered == list(range(offsets[k], offsets[k + 1]))
+
+
+def test_row_parallel_12_dof_kernels_follow_textbook_pcg_and_jacobi(device, rng):
+    """The coarse levels' row-parallel kernels (one thread per scalar row and chunk of at most
+    CHUNK12 blocks) on a matrix whose rows are longer than a chunk, so rows are split."""
+    n, bs = 20, 12
+    pattern = np.kron(rng.random((n, n)) < 0.6, np.ones((bs, bs)))  # ~12 blocks a row > CHUNK12 = 8
+    dense = sps.random(n * bs, n * bs, density=0.3, random_state=2).toarray() * pattern
+    A_np = dense @ dense.T + np.eye(n * bs)
+    A, diag = _bsr(A_np, bs, device)
+    owner, start, end, first = (t.numpy() for t in linalg.row_tasks(A))
+    assert (end - start).max() <= linalg.CHUNK12 and owner.shape[0] > n  # some rows are split
+    dinv = wp.zeros(n, dtype=mat12d, device=device)
+    linalg.block_inverse_diagonal(A, diag, dinv)
+    Minv = sps.block_diag(list(dinv.numpy())).toarray()
+    b_np = rng.standard_normal(n * bs)
+    b = wp.array(b_np.reshape(n, bs), dtype=vec12d, device=device)
+    for iterations in (1, 5, 12):
+        x = wp.zeros(n, dtype=vec12d, device=device)
+        linalg.RowParallelCG12(n, device, iterations).solve(A, dinv, b, x)
+        ref = _numpy_pcg(A_np, Minv, b_np, iterations)
+        assert np.allclose(x.numpy().ravel(), ref, rtol=1e-8, atol=1e-10 * np.abs(ref).max())
+    x0_np = rng.standard_normal(n * bs)
+    x0 = wp.array(x0_np.reshape(n, bs), dtype=vec12d, device=device)
+    r = wp.zeros(n, dtype=vec12d, device=device)
+    linalg.residual(A, b, x0, r)
+    assert np.allclose(r.numpy().ravel(), b_np - A_np @ x0_np, rtol=1e-10, atol=1e-10 * np.abs(b_np).max())
+    x1 = wp.zeros(n, dtype=vec12d, device=device)
+    linalg.jacobi_sweep(A, dinv, b, x0, x1, 0.7)
+    assert np.allclose(x1.numpy().ravel(), x0_np + 0.7 * Minv @ (b_np - A_np @ x0_np), rtol=1e-10, atol=1e-10)
