@@ -4,7 +4,7 @@ Runs on a machine without a GPU (Warp ships NVRTC); the GPU job then loads the c
 instead of compiling them on the leased device, whose time is short.
 
     python -m benchmarks.precompile_cuda            # gfem's own modules
-    python -m benchmarks.precompile_cuda --all      # also warp.sparse and newton (the VBD peer)
+    python -m benchmarks.precompile_cuda --all      # every module the GPU jobs load, newton's (the VBD peer) too
 
 --all first runs a one-step speed/accuracy sweep of the block scene on `cpu` (every solver
 family, the tool, the Newton VBD peer), so that every generic kernel the GPU job launches has
@@ -33,7 +33,7 @@ def _loaded_modules() -> list:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--all", action="store_true", help="also every module a CPU sweep loads (warp.sparse, newton)")
+    parser.add_argument("--all", action="store_true", help="every module a CPU sweep loads (newton's and Warp's own too)")
     parser.add_argument("--arch", type=int, default=90)
     args = parser.parse_args()
     modules = list(GFEM_MODULES)

@@ -39,9 +39,7 @@ def add_parser(sub) -> None:
     w.add_argument("--warmup", type=int, default=5)
     w.add_argument("--direct-every", type=int, default=10,
                    help="every N steps in contact also time the direct (host LU) and cold-started local model and compare; 0: never")
-    w.add_argument("--json", action="store_true")
-    w.add_argument("--out")
-    w.add_argument("--markdown")
+    add_output_arguments(w)
     f = bsub.add_parser("fracture", help="step time with fracture off / on with 0, 10, 1000 damaged edges")
     f.add_argument("--cases", default="charpy@28k:50/all,steak@186k:50/1000/all",
                    help="scene@resolution:grid, comma separated")
@@ -49,9 +47,7 @@ def add_parser(sub) -> None:
     f.add_argument("--device", default=None)
     f.add_argument("--steps", type=int, default=50)
     f.add_argument("--warmup", type=int, default=5)
-    f.add_argument("--json", action="store_true")
-    f.add_argument("--out")
-    f.add_argument("--markdown")
+    add_output_arguments(f)
     s = bsub.add_parser("step", help="step time and per-step accuracy of the Galerkin multigrid")
     s.add_argument("--scene", default="hanging_sphere")
     s.add_argument("--resolutions", default="35k,160k")
@@ -62,9 +58,7 @@ def add_parser(sub) -> None:
     s.add_argument("--warmup", type=int, default=5)
     s.add_argument("--direct-max-dof", type=int, default=30_000)
     s.add_argument("--max-reference-dof", type=int, default=10**9, help="skip the converged reference above this size")
-    s.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
-    s.add_argument("--out", help="write JSON here")
-    s.add_argument("--markdown", help="write a markdown table here")
+    add_output_arguments(s)
     from .bench_stability import add_parser as add_stability_parser
 
     add_stability_parser(bsub)
@@ -97,7 +91,23 @@ def write_csv(rows, path) -> None:
         writer.writerows(rows)
 
 
-def compute_quietly(compute, log):
+def log(message: str) -> None:
+    """Progress for the benches: stderr, so that stdout stays the table or the JSON."""
+    print(message, file=sys.stderr, flush=True)
+
+
+def add_output_arguments(parser, csv: bool = False, png: str | None = None) -> None:
+    """The output options `write_outputs` honours (png: what the PNG shows, None for none)."""
+    parser.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
+    parser.add_argument("--out", help="write the results as JSON here")
+    if csv:
+        parser.add_argument("--csv", help="write the rows as CSV here")
+    if png:
+        parser.add_argument("--png", help=f"write the {png} as a PNG here")
+    parser.add_argument("--markdown", help="write the markdown table here")
+
+
+def compute_quietly(compute):
     """`compute()` with stdout sent to stderr (Warp's messages must not mix with --json), a
     ValueError (bad arguments) raised as GfemError, and its wall time logged."""
     import contextlib
@@ -387,7 +397,6 @@ def markdown_table(rows) -> str:
 
 
 def main(args) -> int:
-    log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     if args.bench == "stability":
         from .bench_stability import main as stability_main
 
@@ -398,13 +407,13 @@ def main(args) -> int:
         return tradeoff_main(args)
     if args.bench == "wrench":
         rows = compute_quietly(lambda: bench_wrench(args.resolution, args.grid, args.preset, args.device, args.steps,
-                                                    args.warmup, log, args.direct_every), log)
+                                                    args.warmup, log, args.direct_every))
         return write_outputs(args, rows, wrench_markdown(rows))
     if args.bench == "fracture":
         rows = compute_quietly(lambda: bench_fracture(args.cases.split(","), args.preset, args.device, args.steps,
-                                                      args.warmup, log), log)
+                                                      args.warmup, log))
         return write_outputs(args, rows, fracture_markdown(rows))
     rows = compute_quietly(lambda: bench_step(args.scene, args.resolutions.split(","), args.grids.split(","), args.preset,
                                               args.device, args.steps, args.warmup, args.direct_max_dof, log,
-                                              args.max_reference_dof), log)
+                                              args.max_reference_dof))
     return write_outputs(args, rows, markdown_table(rows))

@@ -47,13 +47,12 @@ volume change (of the intact tets), fragment drop over g t^2 / 2 (fragment case;
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .bench import _device_name, compute_quietly, write_outputs
+from .bench import _device_name, add_output_arguments, compute_quietly, log, write_outputs
 
 __all__ = ["CASES", "DEFAULT_METHOD", "METHODS", "add_parser", "bench_stability", "build_case", "energy_budget",
            "inverted_tets", "main", "markdown_table", "run_case", "write_png"]
@@ -503,14 +502,9 @@ def add_parser(bsub) -> None:
     s.add_argument("--device", default=None, help="cpu or cuda (default: cuda if available)")
     s.add_argument("--methods", default=",".join(METHODS), help="comma separated, from: " + ", ".join(METHODS))
     s.add_argument("--cases", default=",".join(CASES), help="comma separated, from: " + ", ".join(CASES))
-    s.add_argument("--json", action="store_true", help="print the rows as JSON on stdout")
-    s.add_argument("--out", help="write the rows as JSON here")
-    s.add_argument("--csv", help="write the rows as CSV here")
-    s.add_argument("--png", help="write the map as a PNG here")
-    s.add_argument("--markdown", help="write the markdown table here")
+    add_output_arguments(s, csv=True, png="map")
 
 
 def main(args) -> int:
-    log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
-    rows = compute_quietly(lambda: bench_stability(args.methods.split(","), args.cases.split(","), args.device, log), log)
+    rows = compute_quietly(lambda: bench_stability(args.methods.split(","), args.cases.split(","), args.device, log))
     return write_outputs(args, rows, markdown_table(rows), png=write_png)

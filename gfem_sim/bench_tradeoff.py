@@ -35,14 +35,13 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from .bench import _device_name, compute_quietly, write_csv, write_outputs
+from .bench import _device_name, add_output_arguments, compute_quietly, log, write_csv, write_outputs
 
 __all__ = ["CONFIGS", "DEFAULT_CONFIGS", "REFERENCE", "Scenario", "add_parser", "bench_tradeoff", "build_scenario",
            "explicit_substeps", "main", "markdown_table", "pareto_front", "run_trajectory", "table2_row",
@@ -637,23 +636,18 @@ def add_parser(bsub) -> None:
                    help="instead: the paper's Table 2 (hanging sphere volume change over --steps, and the static equilibrium)")
     t.add_argument("--table2-configs", default="mg,mg_heavy", help="the configurations --table2 runs (comma separated)")
     t.add_argument("--from-json", help="instead of running: read the rows of an earlier --out (to redraw the PNG, CSV, table)")
-    t.add_argument("--json", action="store_true", help="print the rows as JSON on stdout")
-    t.add_argument("--out", help="write the rows as JSON here")
-    t.add_argument("--csv", help="write the rows as CSV here")
-    t.add_argument("--png", help="write the chart as a PNG here")
-    t.add_argument("--markdown", help="write the markdown table here")
+    add_output_arguments(t, csv=True, png="chart")
 
 
 def main(args) -> int:
-    log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     if args.from_json:
         result = json.loads(Path(args.from_json).read_text())
     elif args.table2:
         result = compute_quietly(lambda: table2_row(args.resolution, args.steps, args.table2_configs.split(","),
-                                                    args.device, log), log)
+                                                    args.device, log))
     else:
         result = compute_quietly(lambda: bench_tradeoff(args.scene, args.resolution, args.steps, args.configs.split(","),
-                                                        args.device, args.dt, args.depth, args.tool_radius, log), log)
+                                                        args.device, args.dt, args.depth, args.tool_radius, log))
     table2 = args.table2 or isinstance(result, dict)  # a Table 2 result read back
     if table2:
         return write_outputs(args, result, table2_markdown(result), csv=False)
