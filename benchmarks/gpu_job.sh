@@ -13,7 +13,7 @@ nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.max.sm --format=c
 
 step "CUDA-only tests (CI has no GPU): the captured CUDA-graph step against the CPU step"
 # --noconftest: conftest precompiles every CPU kernel first, which these tests do not need.
-timeout 200 python3 -m pytest --noconftest -p no:cacheprovider -q -rs tests/test_solver.py -k cuda 2>&1 | tee "$OUT/pytest_cuda.txt" | quiet
+timeout 300 python3 -m pytest --noconftest -p no:cacheprovider -q -rs tests/test_solver.py tests/test_contact.py -k cuda 2>&1 | tee "$OUT/pytest_cuda.txt" | quiet
 
 step "where a step's time goes: phases and kernels (hanging_sphere)"
 timeout 240 python3 -m benchmarks.profile_step --device cuda --resolutions "${RESOLUTIONS:-35k,160k}" \

@@ -67,11 +67,15 @@ def profile(resolution="35k", device=None, dt=0.02, duration=2.0, newton_iterati
     solver.contact_stiffness = _timed(phases, "local_model", solver.contact_stiffness, dev)
     sim._sane = _timed(phases, "check", sim._sane, dev)
     sim._linear_residual = _timed(phases, "residual", sim._linear_residual, dev)
-    for name, attr in (("assemble", "_assemble"), ("setup", "_contact_pcg_setup"), ("warm_start", "_contact_initial_guesses"),
-                       ("solves", "_contact_solves")):
+    for name, attr in (("assemble", "_assemble"), ("warm_start", "_contact_initial_guesses"), ("solves", "_contact_solves")):
         setattr(solver, attr, _timed(phases, "lm_" + name, getattr(solver, attr), dev, only_within="local_model"))
-    mg = solver._contact_preconditioner()
-    mg.precondition = _timed(phases, "lm_vcycles", mg.precondition, dev, only_within="local_model")
+    setup = _timed(phases, "lm_setup", solver._contact_pcg_setup, dev, only_within="local_model")
+
+    def timed_setup(*args, **kwargs):  # the preconditioner it returns is timed too (not inside it:
+        cg, precondition, tol, iterations = setup(*args, **kwargs)  # it may be a graph capture)
+        return cg, _timed(phases, "lm_vcycles", precondition, dev, only_within="local_model"), tol, iterations
+
+    solver._contact_pcg_setup = timed_setup
     rows = []
     count = int(round(duration / dt))
     for k in range(warmup + count):

@@ -67,10 +67,10 @@ def prepare_kernels(device, modules=None) -> None:
     them from the cache in milliseconds.
     """
     from . import (assembly, attachments, contact, elasticity, explicit, fracture, linalg, linear_solvers, multigrid,
-                   plasticity, smoothers)
+                   plasticity, simulation, smoothers)
 
     modules = modules or [elasticity, assembly, linalg, smoothers, multigrid, linear_solvers, contact, fracture,
-                          attachments, plasticity, explicit]
+                          attachments, plasticity, explicit, simulation]
     start = time.perf_counter()
     print(f"[gfem] loading Warp kernels for {device} (compiled once, cached in {wp.config.kernel_cache_dir})", file=sys.stderr)
     for k, module in enumerate(modules, 1):

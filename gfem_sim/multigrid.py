@@ -322,7 +322,7 @@ class GalerkinMultigrid:
         if cg is not None and coarse_iterations is not None and coarse_iterations != cg.iterations:
             cache = self.__dict__.setdefault("_preconditioner_cg", {})
             if coarse_iterations not in cache:
-                cache[coarse_iterations] = linalg.FixedIterationCG(self.levels[-1].count, vec12d, self.device, coarse_iterations)
+                cache[coarse_iterations] = linalg.RowParallelCG12(self.levels[-1].count, self.device, coarse_iterations)
             self._cg = cache[coarse_iterations]
         try:
             z.zero_()

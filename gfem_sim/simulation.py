@@ -27,10 +27,31 @@ from .contact import Tool, quaternion_to_matrix
 from .errors import GfemError
 from .fracture import cut_polyline
 from .haptics import LocalContactModel
+from .host_copy import HostCopies
 from .state import State
 from .visual import build_visual_surface
 
 __all__ = ["Simulation", "StepReport", "device_tool"]
+
+
+# The per-step checks reduce on the device and read back two numbers, not the node arrays.
+@wp.kernel
+def _motion_summary(x: wp.array(dtype=wp.vec3d), v: wp.array(dtype=wp.vec3d), out: wp.array(dtype=wp.float64)):
+    """out[0] = max |v_i|^2, out[1] = number of nodes with a non-finite x or v (out zeroed)."""
+    i = wp.tid()
+    speed2 = wp.dot(v[i], v[i])
+    if wp.isfinite(speed2) and wp.isfinite(wp.dot(x[i], x[i])):  # NaN or inf in a component: not finite
+        wp.atomic_max(out, 0, speed2)
+    else:
+        wp.atomic_add(out, 1, wp.float64(1.0))
+
+
+@wp.kernel
+def _squared_norms(r: wp.array(dtype=wp.vec3d), b: wp.array(dtype=wp.vec3d), out: wp.array(dtype=wp.float64)):
+    """out[0] = |r|^2, out[1] = |b|^2 (out zeroed)."""
+    i = wp.tid()
+    wp.atomic_add(out, 0, wp.dot(r[i], r[i]))
+    wp.atomic_add(out, 1, wp.dot(b[i], b[i]))
 
 
 @dataclass
@@ -126,6 +147,8 @@ class Simulation:
         self.state, self._next, self._half = State(self.model), State(self.model), State(self.model)
         self._lock = threading.Lock()  # guards the pose and the cut queue (set from other threads)
         self._residual = wp.zeros_like(self.solver.b)
+        self._summary = wp.zeros(2, dtype=wp.float64, device=self.model.device)
+        self._host = HostCopies(self.model.device)
         self.reset()
 
     # -- inputs (any thread) -----------------------------------------------------------------
@@ -229,7 +252,7 @@ class Simulation:
 
         residual = self._linear_residual(solver)  # before the local model, which reuses A, b and dv
         t1 = time.perf_counter()
-        force, torque, _ = self.solver.contact_wrench(self.state, self.control)
+        force, torque, _ = self.solver.contact_wrench(self.state, self.control, node_forces=False)
         if self.steps % self.stiffness_every == 0 or not np.any(self._stiffness):
             local = self.solver.contact_stiffness(self.state, self.control, self.dt)
             self._stiffness, self._torque_stiffness = local.stiffness, local.torque_stiffness
@@ -312,15 +335,18 @@ class Simulation:
 
     def _sane(self, solver, before: State, after: State) -> bool:
         """False if the step before -> after diverged (see the class docstring)."""
-        v = after.velocities.numpy()
-        x = after.positions.numpy()
-        if not (np.all(np.isfinite(v)) and np.all(np.isfinite(x))):
+        self._summary.zero_()
+        wp.launch(_motion_summary, dim=self.model.node_count, inputs=[after.positions, after.velocities], outputs=[self._summary],
+                  device=self.model.device)
+        speed2, bad = self._host.to_host("summary", self._summary)
+        if bad > 0 or not np.isfinite(speed2):
             return False
-        speed = float(np.sqrt((v * v).sum(axis=1).max())) if len(v) else 0.0
+        speed = float(np.sqrt(speed2))
         if speed > self.max_speed:
             return False
         if speed <= self.energy_check_speed:
             return True
+        x, v = after.positions.numpy(), after.velocities.numpy()
         x0 = before.positions.numpy()
         moving = self.model.constrained  # prescribed components move with the clamps' velocity
         x0 = np.where(moving, x0 + self.dt * self.control.fixed_velocity.numpy(), x0)
@@ -351,8 +377,10 @@ class Simulation:
 
     def _linear_residual(self, s) -> float:
         linalg.residual(s.A, s.b, s.dv, self._residual)
-        b = np.linalg.norm(s.b.numpy())
-        return float(np.linalg.norm(self._residual.numpy()) / b) if b > 0 else 0.0
+        self._summary.zero_()
+        wp.launch(_squared_norms, dim=self.model.node_count, inputs=[self._residual, s.b], outputs=[self._summary], device=self.model.device)
+        rr, bb = self._host.to_host("summary", self._summary)
+        return float(np.sqrt(rr / bb)) if bb > 0 else 0.0
 
     # -- outputs -----------------------------------------------------------------------------
     def positions(self) -> np.ndarray:

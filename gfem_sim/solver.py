@@ -23,6 +23,7 @@ from .contact import accumulate_contact, contact_wrench
 from .elasticity import evaluate_elements
 from .errors import SolverError
 from .hierarchy import build_hierarchy, rebuild_for_damage
+from .host_copy import HostCopies
 from . import linalg
 from .linalg import count_nonzero
 from .linear_solvers import DirectSolver, FlexibleCG, JacobiSolver, PCGSolver
@@ -86,6 +87,8 @@ class SolverImplicit:
         self.f_int = wp.zeros(n, dtype=wp.vec3d, device=device)
         self.kw = wp.zeros(n, dtype=wp.vec3d, device=device)
         self.energy = wp.zeros(1, dtype=wp.float64, device=device)
+        self.host = HostCopies(device)
+        """Pinned buffers for the host reads of the wrench and the local contact model."""
         self.x_lin = wp.zeros(n, dtype=wp.vec3d, device=device)
         self.v_k = wp.zeros(n, dtype=wp.vec3d, device=device)
         self.w = wp.zeros(n, dtype=wp.vec3d, device=device)
@@ -96,6 +99,7 @@ class SolverImplicit:
         self._zeros = wp.zeros(n, dtype=wp.vec3d, device=device)
         self.use_cuda_graph = bool(use_cuda_graph and device.is_cuda and linear_solver.capturable and newton_tol is None and not line_search)
         self._graphs = {}
+        self._graphs_pending = set()  # graph keys seen once, captured at their next use
         self.last_newton_iterations = 0
 
     # -- one step --------------------------------------------------------------------------------
@@ -236,29 +240,32 @@ class SolverImplicit:
         )
         self._contact(x, hessian_scale, blocks, control)
 
-    def contact_wrench(self, state: State, control: Control):
+    def contact_wrench(self, state: State, control: Control, node_forces: bool = True):
         """Wrench on each tool at `state` [N], [N m]: (force (k, 3), torque (k, 3)) in the world
-        frame, torque about each tool's origin, and the contact force on every node (n, 3)."""
+        frame, torque about each tool's origin, and the contact force on every node (n, 3); with
+        node_forces=False None instead of the latter (one host read of 2k vectors, not n)."""
         model = self.model
-        k = max(control.tool_count, 1)
-        force = wp.zeros(k, dtype=wp.vec3d, device=model.device)
-        torque = wp.zeros(k, dtype=wp.vec3d, device=model.device)
+        n = control.tool_count
+        k = max(n, 1)
+        wrench = wp.zeros(2 * k, dtype=wp.vec3d, device=model.device)  # force of each tool, then torque
         node_force = wp.zeros(model.node_count, dtype=wp.vec3d, device=model.device)
         wp.launch(
             contact_wrench,
             dim=model.node_count,
             inputs=[state.positions, model.contact_area, model.fixed, control.tool_data, control.tool_count],
-            outputs=[force, torque, node_force],
+            outputs=[wrench[:k], wrench[k:], node_force],
             device=model.device,
         )
-        n = control.tool_count
-        force, torque, node_force = force.numpy()[:n], torque.numpy()[:n], node_force.numpy()
+        host = self.host.to_host("wrench", wrench)
+        force, torque = host[:n].copy(), host[k:k + n].copy()
+        node_force = node_force.numpy() if node_forces else None
         if control.grab is not None and n:  # the brush's springs pull on tool 0: k (x - target)
             nodes, targets, k = control.grab
-            pull = k[:, None] * (state.positions.numpy()[nodes] - targets)
+            pull = k[:, None] * (self.host.to_host("positions", state.positions)[nodes] - targets)
             force[0] += pull.sum(axis=0)
             torque[0] += np.cross(targets - control.tools[0].position, pull).sum(axis=0)
-            np.add.at(node_force, nodes, -pull)
+            if node_forces:
+                np.add.at(node_force, nodes, -pull)
         return force, torque, node_force
 
     #: Default `contact_stiffness` method of this solver class.
@@ -342,13 +349,13 @@ class SolverImplicit:
             raise SolverError(f"contact_stiffness method is {method!r}; allowed: pcg, direct, refine")
         if not 0 <= tool < control.tool_count:
             raise SolverError(f"tool {tool} is not among the {control.tool_count} tools of this control")
-        force, torque, _ = self.contact_wrench(state, control)
+        force, torque, _ = self.contact_wrench(state, control, node_forces=False)
         Kc = wp.zeros(n, dtype=wp.mat33d, device=device)
         points = wp.zeros(n, dtype=wp.vec3d, device=device)
         wp.launch(contact_node_stiffness, dim=n, inputs=[state.positions, model.contact_area, model.fixed, control.tool_data, tool],
                   outputs=[Kc, points], device=device)
-        Kc_np = Kc.numpy()
-        points_np = points.numpy()
+        Kc_np = self.host.to_host("Kc", Kc)  # pinned buffers, rewritten at the next call
+        points_np = self.host.to_host("points", points)
         if control.grab is not None and tool == 0:  # grabbed nodes: d(spring force)/d(tool motion) = k I
             nodes, targets, k = control.grab
             np.add.at(Kc_np, nodes, k[:, None, None] * np.eye(3))
@@ -387,7 +394,7 @@ class SolverImplicit:
                 info["iterations"] = [refinements] * 3
                 info["converged"] = None  # not measured
             for a in range(3):
-                self.b.assign(pushes[a])
+                self.host.to_device(self.b, pushes[a])
                 if method == "direct":
                     linear.solve(self.A, self.b, self.dv)
                 else:
@@ -462,8 +469,29 @@ class SolverImplicit:
         smoother.prepare(self.A)
         sweeps, coarse = self.contact_sweeps, self.contact_coarse_iterations
 
-        def precondition(r, z):
+        def vcycle(r, z):
             mg.precondition(self.A, r, z, sweeps, coarse, smoother)
+
+        if not (model.device.is_cuda and mg.capturable):
+            return cg, vcycle, tol, max_iterations
+
+        def precondition(r, z):
+            # On cuda the V-cycle (~100 launches, 4 ms of launch overhead per cycle on the H100
+            # machine) is a CUDA graph, captured at its second use (the first one allocates its
+            # coarse CG and loads modules) and replayed while the arrays stay the same: the
+            # Chebyshev smoother keeps its eigenvalue estimate on the device. A rebuilt
+            # hierarchy (cracks) clears self._graphs.
+            key = ("contact_vcycle", id(mg), self.A.values.ptr, r.ptr, z.ptr, id(smoother), sweeps, coarse)
+            graph = self._graphs.get(key)
+            if graph is None:
+                if key not in self._graphs_pending:
+                    self._graphs_pending.add(key)
+                    vcycle(r, z)
+                    return
+                with wp.ScopedCapture(device=model.device) as capture:
+                    vcycle(r, z)
+                graph = self._graphs[key] = capture.graph
+            wp.capture_launch(graph)
 
         return cg, precondition, tol, max_iterations
 
@@ -513,11 +541,11 @@ class SolverImplicit:
         order = range(count) if energy_test is None else np.argsort(-np.abs(energy_test[0]), kind="stable")
         diagonal_sq = 0.0
         for a in order:
-            self.b.assign(rhs[a])
+            self.host.to_device(self.b, rhs[a])
             if guesses is None:
                 self.dv.zero_()
             else:
-                self.dv.assign(guesses[a])
+                self.host.to_device(self.dv, guesses[a], key="guess")
             accept = None
             if energy_test is not None:
                 penalty, dt, target = energy_test
@@ -528,8 +556,8 @@ class SolverImplicit:
                     return safety * dt * dt * rz <= target * np.sqrt(known + K_aa * K_aa)
 
             result = cg.solve(self.A, self.b, self.dv, precondition, accept)
-            solutions[a] = self.dv.numpy().copy()  # (on cpu numpy() is a view)
-            residuals[a] = cg.r.numpy().copy()
+            solutions[a] = self.host.to_host("dv", self.dv).copy()  # (kept: the buffer is reused)
+            residuals[a] = self.host.to_host("r", cg.r).copy()
             iterations[a], relative[a], energy_errors[a] = result["iterations"], result["residual"], result["energy_error"]
             info["converged"] = info["converged"] and bool(result["converged"])
             if energy_test is not None:
@@ -554,9 +582,9 @@ class SolverImplicit:
         X = np.stack([x.reshape(-1) for x in previous], axis=1)  # (3n, 3 h)
         AX = np.empty_like(X)
         for i in range(X.shape[1]):
-            self.b.assign(previous[i])
+            self.host.to_device(self.b, previous[i])
             linalg.matvec(self.A, self.b, self.dv)
-            AX[:, i] = self.dv.numpy().reshape(-1)
+            AX[:, i] = self.host.to_host("dv", self.dv).reshape(-1)
         B = np.stack([b.reshape(-1) for b in rhs], axis=1)
         G = X.T @ AX
         w, V = np.linalg.eigh(0.5 * (G + G.T))
@@ -744,6 +772,7 @@ class SolverGalerkinMG(SolverImplicit):
         self.hierarchy = rebuild_for_damage(self.base_hierarchy, model.mesh, model.fixed_mask, model.pattern, state.damage.numpy() != 0)
         self.linear = GalerkinMultigrid(model, self.hierarchy, self.options)
         self._graphs.clear()
+        self._graphs_pending.clear()
         self._damage_seen = count
         self.handle_rebuilds += 1
 

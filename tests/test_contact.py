@@ -338,3 +338,33 @@ def test_non_finite_model_fades_out():
     h.update(bad)
     forces = [np.linalg.norm(h.force([0.0, 0.0, -0.001], dt=0.001)[0]) for _ in range(15)]
     assert np.all(np.isfinite(forces)) and forces[0] <= np.linalg.norm(f0) + 1e-12 and forces[-1] == 0.0
+
+
+@pytest.mark.skipif(not __import__("warp").is_cuda_available(), reason="needs a CUDA device; CI has none (run on the H100 with the GPU job)")
+def test_node_step_on_cuda_matches_cpu():
+    """The node's step in contact on cuda (captured step and contact V-cycle, pinned host
+    copies, checks reduced on the device) renders the CPU's force and local model: the force to
+    1e-8 of its peak (float64; only the order of atomic sums differs), the stiffness to twice the
+    pcg's stiffness tolerance (each device's is within it of the exact one)."""
+    from gfem_ros import motions
+    from gfem_sim.simulation import Simulation, device_tool
+
+    scene = load_scene("block", resolution=2000)
+    runs = {}
+    for dev in ("cpu", "cuda:0"):
+        sim = Simulation(scene, dev, tool=device_tool(scene, "sphere", 0.005, 0.5), solver_overrides={"newton_iterations": 2}, dt=0.02)
+        forces, stiffness = [], []
+        for k in range(30):  # into contact (from 0.4 s) and 3 mm down
+            sim.set_tool_pose(motions.position("palpate", 0.02 * (k + 1)), [0.0, 0.0, 0.0, 1.0])
+            report = sim.step()
+            assert not report.rolled_back
+            forces.append(report.force)
+            stiffness.append(sim.local_model.stiffness)
+        runs[dev] = np.array(forces), np.array(stiffness), sim.solver.contact_stiffness_tol
+    (f_cpu, k_cpu, tol), (f_gpu, k_gpu, _) = runs["cpu"], runs["cuda:0"]
+    assert np.abs(f_cpu[:, 2]).max() > 0.05  # in contact
+    assert np.abs(f_gpu - f_cpu).max() <= 1e-8 * np.abs(f_cpu).max()
+    touching = np.abs(k_cpu).reshape(len(k_cpu), -1).max(axis=1) > 0
+    assert touching.sum() >= 10
+    for a, b in zip(k_gpu[touching], k_cpu[touching]):
+        assert np.linalg.norm(a - b) <= 2 * tol * np.linalg.norm(b)

@@ -68,6 +68,27 @@ def _press(sim, steps=60):
     return np.array(forces)
 
 
+def test_divergence_check_catches_nan_inf_and_speed(device):
+    """The check reduces on the device: one non-finite component anywhere, or one node faster
+    than max_speed, fails the step; slow finite motion passes without the energy test."""
+    import gfem_sim
+    from gfem_sim.simulation import Simulation
+    from gfem_sim.state import State
+
+    sim = Simulation(gfem_sim.load_scene("block", resolution=1000), device, dt=0.02, max_speed=50.0, energy_check_speed=0.1)
+    before = State(sim.model)
+    n = sim.model.node_count
+    cases = {"rest": (None, None, True), "slow": ("v", 0.05, True), "too fast": ("v", 60.0, False),
+             "nan x": ("x", np.nan, False), "inf v": ("v", np.inf, False), "-inf x": ("x", -np.inf, False)}
+    for name, (field, value, sane) in cases.items():
+        after = State(sim.model)
+        if field is not None:
+            values = (after.positions if field == "x" else after.velocities).numpy().copy()
+            values[n // 2, 1] = value if field == "x" else values[n // 2, 1] + value
+            (after.positions if field == "x" else after.velocities).assign(values)
+        assert sim._sane(sim.solver, before, after) is sane, name
+
+
 def test_a_diverging_solver_is_rolled_back_and_retaken(device):
     """Damped Jacobi (theta 1.53 > 4/3 on these elements) with one sweep and two coarse
     iterations really diverges under a pressing tool: speeds grow ~2x a step from step 11 and
