@@ -36,8 +36,7 @@ def _timed(phases, name, fn, device, only_within=None, not_within=None):
         inside = lambda phase: phase is not None and (phase + "_running") in phases  # noqa: E731
         if (only_within is not None and not inside(only_within)) or inside(not_within):
             return fn(*args, **kwargs)
-        if name == "local_model":
-            phases["local_model_running"] = True
+        phases[name + "_running"] = True
         wp.synchronize_device(device)
         t = time.perf_counter()
         result = fn(*args, **kwargs)

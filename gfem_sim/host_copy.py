@@ -7,7 +7,8 @@ its step in contact made ~35 such copies (check, residual, wrench, the local con
 solves; benchmarks/profile_node_step.py). Pinned (page-locked) buffers allocated once per use and
 reused let the copy engine write straight into host memory.
 
-On the CPU a device array already is host memory: `to_host` returns a view, `to_device` assigns.
+On the CPU a device array already is host memory: `to_host` returns a view of the array itself
+(it changes with it), `to_device` assigns.
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ class HostCopies:
     """Pinned host buffers, one per `key`, for copies of device arrays of one device.
 
     to_host(key, a): the values of `a` as a numpy array, valid until the next call with that key
-    (copy it to keep it). to_device(a, values): a <- values (numpy, a's shape), synchronously.
+    (copy it to keep it). to_device(a, values): a <- values (numpy, a's shape), through one
+    staging buffer per shape and dtype.
     """
 
     def __init__(self, device):
@@ -43,12 +45,13 @@ class HostCopies:
         wp.synchronize_stream(wp.get_stream(self.device))
         return buffer.numpy()
 
-    def to_device(self, a: wp.array, values: np.ndarray, key=None) -> None:
+    def to_device(self, a: wp.array, values: np.ndarray) -> None:
         if not self.device.is_cuda:
             a.assign(values)
             return
-        buffer = self._buffer(("to_device", key if key is not None else a.shape, a.dtype), a)
+        buffer = self._buffer(("to_device", a.shape, a.dtype), a)
         # The buffer is reused: wait until its previous copy has left before overwriting it.
         wp.synchronize_stream(wp.get_stream(self.device))
-        buffer.numpy()[...] = np.asarray(values).reshape(buffer.numpy().shape)
+        host = buffer.numpy()
+        host[...] = np.reshape(values, host.shape)
         wp.copy(a, buffer)

@@ -34,7 +34,8 @@ from .visual import build_visual_surface
 __all__ = ["Simulation", "StepReport", "device_tool"]
 
 
-# The per-step checks reduce on the device and read back two numbers, not the node arrays.
+# The per-step checks reduce on the device and read back two numbers, not the node arrays (one
+# fused launch each: linalg.dot twice would cost a second launch and read on every step).
 @wp.kernel
 def _motion_summary(x: wp.array(dtype=wp.vec3d), v: wp.array(dtype=wp.vec3d), out: wp.array(dtype=wp.float64)):
     """out[0] = max |v_i|^2, out[1] = number of nodes with a non-finite x or v (out zeroed)."""

@@ -476,10 +476,10 @@ class SolverImplicit:
             return cg, vcycle, tol, max_iterations
 
         def precondition(r, z):
-            # On cuda the V-cycle (~100 launches, 4 ms of launch overhead per cycle on the H100
-            # machine) is a CUDA graph, captured at its second use (the first one allocates its
-            # coarse CG and loads modules) and replayed while the arrays stay the same: the
-            # Chebyshev smoother keeps its eigenvalue estimate on the device. A rebuilt
+            # On cuda the V-cycle is a CUDA graph (on the H100 machine 4 ms per cycle launched
+            # kernel by kernel, 0.3 ms replayed), captured at its second use (the first one
+            # allocates its coarse CG and loads modules) and replayed while the arrays stay the
+            # same: the Chebyshev smoother keeps its eigenvalue estimate on the device. A rebuilt
             # hierarchy (cracks) clears self._graphs.
             key = ("contact_vcycle", id(mg), self.A.values.ptr, r.ptr, z.ptr, id(smoother), sweeps, coarse)
             graph = self._graphs.get(key)
@@ -545,7 +545,7 @@ class SolverImplicit:
             if guesses is None:
                 self.dv.zero_()
             else:
-                self.host.to_device(self.dv, guesses[a], key="guess")
+                self.host.to_device(self.dv, guesses[a])
             accept = None
             if energy_test is not None:
                 penalty, dt, target = energy_test
