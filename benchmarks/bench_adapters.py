@@ -13,9 +13,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+from pathlib import Path
 import platform
 import time
-from pathlib import Path
 
 import numpy as np
 from rclpy.serialization import serialize_message

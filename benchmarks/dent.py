@@ -3,7 +3,7 @@
     python -m benchmarks.dent --out docs/results/dent_cpu
 
 Each depth is one `gfem run ball --tool sphere --indent D` (press, hold, withdraw, settle; see
-`gfem_sim.cli.indent_schedule`), once with the scene's multigrid and once with the converged
+`gfem_sim.indentation.indent_schedule`), once with the scene's multigrid and once with the converged
 direct Newton solve as the reference. Writes JSON and CSV (depth, dent, plastic tets, volume
 change, ms/step per solver) and a PNG of dent vs depth.
 """
@@ -16,12 +16,12 @@ import json
 import sys
 import time
 
+from gfem_app.cli import run_scene
+
 DEPTHS = [0.00005, 0.0001, 0.0002, 0.0005, 0.001, 0.002, 0.003, 0.004]
 
 
 def main(argv=None) -> int:
-    from gfem_sim.cli import run_scene
-
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--resolution", default="5k")
     ap.add_argument("--steps", type=int, default=200)

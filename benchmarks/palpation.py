@@ -20,6 +20,10 @@ import time
 
 import numpy as np
 
+from gfem_ros import motions as teleop
+import gfem_sim
+from gfem_sim.simulation import device_tool, Simulation
+
 CONFIGS = [
     # name, solver overrides, contact smoothing [element sizes]
     ("direct, smoothing 0.05h (reference)", {"name": "direct"}, 0.05),
@@ -31,11 +35,8 @@ CONFIGS = [
 
 
 def palpation(scene, device, overrides, smoothing, dt, duration):
-    from gfem_ros import motions as teleop
-    from gfem_sim.simulation import Simulation, device_tool
-
     sim = Simulation(scene, device, tool=device_tool(scene, "sphere", 0.005, smoothing), solver_overrides=overrides, dt=dt)
-    sim.solver.contact_stiffness = lambda *a, **k: sim.local_model  # forces only: the step is timed
+    sim.local_solver.stiffness = lambda *a, **k: sim.local_model  # forces only: the step is timed
     times, forces, step_ms = [], [], []
     for k in range(int(round(duration / dt))):
         t = (k + 1) * dt
@@ -58,8 +59,6 @@ def main(argv=None) -> int:
     ap.add_argument("--no-reference", action="store_true",
                     help="time the multigrid settings only (the direct reference takes minutes at 35k tets)")
     args = ap.parse_args(argv)
-
-    import gfem_sim
 
     device = gfem_sim.init(args.device)
     resolution = int(args.resolution) if args.resolution.isdigit() else args.resolution

@@ -17,9 +17,10 @@ import time
 
 import warp as wp
 
-import gfem_sim  # noqa: F401  -- configures the kernel cache before the modules below
-from gfem_sim import (assembly, attachments, contact, elasticity, explicit, fracture, linalg, linear_solvers,
-                      multigrid, plasticity, smoothers)
+from gfem_app.bench.tradeoff import bench_tradeoff
+from gfem_sim.fem import assembly, attachments, contact, elasticity, fracture, plasticity
+from gfem_sim.linalg import linear_solvers, multigrid, smoothers, sparse as linalg
+from gfem_sim.solvers import explicit
 
 GFEM_MODULES = (elasticity, assembly, linalg, smoothers, multigrid, linear_solvers, contact, fracture, attachments,
                 plasticity, explicit)
@@ -38,8 +39,6 @@ def main() -> int:
     args = parser.parse_args()
     modules = list(GFEM_MODULES)
     if args.all:
-        from gfem_sim.bench_tradeoff import bench_tradeoff
-
         print("[precompile] a one-step sweep on cpu, to instantiate every kernel the GPU job uses", file=sys.stderr)
         bench_tradeoff("block", resolution="5k", steps=1, device="cpu", log=lambda *a: None)
         modules = _loaded_modules()

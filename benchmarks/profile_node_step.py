@@ -23,6 +23,11 @@ import time
 
 import numpy as np
 
+from gfem_ros import motions
+import gfem_sim
+from gfem_sim.kernels import prepare_kernels
+from gfem_sim.simulation import device_tool, Simulation
+
 PHASES = ("solve", "check", "residual", "wrench", "local_model")
 LOCAL_PHASES = ("assemble", "setup", "warm_start", "vcycles", "solves")
 
@@ -49,11 +54,6 @@ def _timed(phases, name, fn, device, only_within=None, not_within=None):
 
 
 def profile(resolution="35k", device=None, dt=0.02, duration=2.0, newton_iterations=2, warmup=3, log=print):
-    import gfem_sim
-    from gfem_ros import motions
-    from gfem_sim.device import prepare_kernels
-    from gfem_sim.simulation import Simulation, device_tool
-
     dev = gfem_sim.init(device)
     prepare_kernels(dev)
     scene = gfem_sim.load_scene("block", resolution=resolution)
@@ -63,18 +63,20 @@ def profile(resolution="35k", device=None, dt=0.02, duration=2.0, newton_iterati
     solver = sim.solver
     solver.step = _timed(phases, "solve", solver.step, dev)
     solver.contact_wrench = _timed(phases, "wrench", solver.contact_wrench, dev, not_within="local_model")
-    solver.contact_stiffness = _timed(phases, "local_model", solver.contact_stiffness, dev)
+    local = sim.local_solver
+    local.stiffness = _timed(phases, "local_model", local.stiffness, dev)
     sim._sane = _timed(phases, "check", sim._sane, dev)
     sim._linear_residual = _timed(phases, "residual", sim._linear_residual, dev)
-    for name, attr in (("assemble", "_assemble"), ("warm_start", "_contact_initial_guesses"), ("solves", "_contact_solves")):
-        setattr(solver, attr, _timed(phases, "lm_" + name, getattr(solver, attr), dev, only_within="local_model"))
-    setup = _timed(phases, "lm_setup", solver._contact_pcg_setup, dev, only_within="local_model")
+    solver._assemble = _timed(phases, "lm_assemble", solver._assemble, dev, only_within="local_model")
+    for name, attr in (("warm_start", "_initial_guesses"), ("solves", "_solves")):
+        setattr(local, attr, _timed(phases, "lm_" + name, getattr(local, attr), dev, only_within="local_model"))
+    setup = _timed(phases, "lm_setup", local._pcg_setup, dev, only_within="local_model")
 
     def timed_setup(*args, **kwargs):  # the preconditioner it returns is timed too (not inside it:
         cg, precondition, tol, iterations = setup(*args, **kwargs)  # it may be a graph capture)
         return cg, _timed(phases, "lm_vcycles", precondition, dev, only_within="local_model"), tol, iterations
 
-    solver._contact_pcg_setup = timed_setup
+    local._pcg_setup = timed_setup
     rows = []
     count = int(round(duration / dt))
     for k in range(warmup + count):
@@ -84,7 +86,7 @@ def profile(resolution="35k", device=None, dt=0.02, duration=2.0, newton_iterati
         report = sim.step()
         if k < warmup:
             continue
-        info = getattr(solver, "contact_stiffness_info", None) or {}
+        info = local.info or {}
         row = {"t": t, "step_ms": report.step_ms, "force_n": float(report.force[2]),
                "in_contact": bool(info.get("active_nodes")),
                "local_model_iterations": int(sum(info.get("iterations", [])) + sum(info.get("torque_iterations", [])))}
@@ -101,7 +103,7 @@ def profile(resolution="35k", device=None, dt=0.02, duration=2.0, newton_iterati
         return {"steps": len(selected), **{k: float(np.median([r[k] for r in selected])) for k in keys},
                 "step_ms_p90": float(np.percentile([r["step_ms"] for r in selected], 90))}
 
-    result = {"scene": "block", "tet_count": sim.model.tet_count, "device": _device_name(dev), "dt": dt,
+    result = {"scene": "block", "tet_count": sim.model.tet_count, "device": device_name(dev), "dt": dt,
               "newton_iterations": newton_iterations, "grid": solver.hierarchy.grid,
               "cuda_graph": bool(getattr(solver, "use_cuda_graph", False)),
               "in_contact": summary([r for r in rows if r["in_contact"]]),
@@ -116,7 +118,7 @@ def profile(resolution="35k", device=None, dt=0.02, duration=2.0, newton_iterati
     return result
 
 
-def _device_name(dev) -> str:
+def device_name(dev) -> str:
     return dev.name if dev.is_cuda else "cpu"
 
 

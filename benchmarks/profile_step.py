@@ -16,6 +16,11 @@ import time
 
 import numpy as np
 
+import gfem_sim
+from gfem_sim.fem import assembly
+from gfem_sim.kernels import prepare_kernels
+from gfem_sim.scene.scene import load_scene
+
 
 def _timed(fn, device, repeats):
     import warp as wp
@@ -62,11 +67,6 @@ def kernel_times(fn, device, repeats=20):
 def profile(device_name, resolution, grid, preset, repeats):
     import warp as wp
     import warp.optim.linear as wpl
-
-    import gfem_sim
-    from gfem_sim import assembly
-    from gfem_sim.device import prepare_kernels
-    from gfem_sim.scene import load_scene
 
     dev = gfem_sim.init(device_name)
     prepare_kernels(dev)

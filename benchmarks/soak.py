@@ -32,6 +32,7 @@ import collections
 import json
 import math
 import os
+from pathlib import Path
 import platform
 import re
 import signal
@@ -40,9 +41,12 @@ import sys
 import tempfile
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
+
+from gfem_ros.motions import position
+from gfem_ros.recording.reader import read_messages, summary
+import msg_adapters as adapt
 
 NODE_PARAMS = ("scene:=block", "resolution:=1000", "rate_hz:=50.0")
 DIAG_KEYS = (
@@ -229,9 +233,6 @@ class Device:
 
     # the 1 kHz stream (own thread)
     def pose_msg(self, t: float):
-        import msg_adapters as adapt
-        from gfem_ros.motions import position
-
         return adapt.pose_stamped_msg(position(self.motion, t, period=self.period), (0.0, 0.0, 0.0, 1.0),
                                       self.node.get_clock().now().to_msg(), "world")
 
@@ -650,8 +651,6 @@ def analyse(samples: list[dict], warmup_fraction: float = 0.1) -> dict:
 
 def check_recording(path: Path, published: dict | None = None) -> dict:
     """Read the finished recording back: summary (footer, counts) and every message in order."""
-    from gfem_ros.recording import read_messages, summary
-
     t0 = time.monotonic()
     try:
         s = summary(path)

@@ -24,42 +24,36 @@ Deadline misses of both loops are counted and reported on /diagnostics, never hi
 
 from __future__ import annotations
 
+from collections import deque
+from dataclasses import replace
+import json
+import logging
 import sys
 import threading
 import time
-from collections import deque
 
-import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PolygonStamped, PoseStamped, WrenchStamped
+from geometry_msgs.msg import PolygonStamped, PoseStamped
+import numpy as np
 from rcl_interfaces.msg import SetParametersResult
+import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import PointCloud2
-from shape_msgs.msg import Mesh
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker
 
+from gfem_ros import parameters, topics
+from gfem_ros.input_checks import check_cut_line, PoseGate
+from gfem_ros.rate import FixedRate
+from gfem_ros.recording.session import SessionRecorder
+from gfem_ros.recording.writer import RecordingError
 import gfem_sim
-import msg_adapters as adapt
-from gfem_sim.contact import quaternion_to_matrix
+from gfem_sim import logs
 from gfem_sim.errors import GfemError
-from gfem_sim.haptics import HapticModel
+from gfem_sim.fem.contact import quaternion_to_matrix
+from gfem_sim.haptics.rendering import HapticModel
+import msg_adapters as adapt
 
-from . import parameters
-from .input_checks import PoseGate, check_cut_line
-from .rate import FixedRate
-
-# The device may publish best-effort or reliable: a best-effort reader accepts both; depth 1
-# because only the latest pose matters.
-POSE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
-CUT_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-# Late joiners (RViz, a recorder) get the current topology at once.
-MESH_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-# Anchor requests all count (pin, move, release), like cut lines.
-ANCHOR_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 
 
 class GfemNode(Node):
@@ -106,15 +100,16 @@ class GfemNode(Node):
         self._haptic_rate = FixedRate(p["haptic_rate_hz"])
         self._first_step = None  # monotonic time of the first step: the real-time factor's origin
 
-        self.pose_sub = self.create_subscription(PoseStamped, "tool/measured_cp", self._on_pose, POSE_QOS)
-        # Every cut line counts (unlike poses): a deep history, so a burst is queued, not overwritten.
-        self.cut_sub = self.create_subscription(PolygonStamped, "cut_line", self._on_cut_line, CUT_QOS)
-        self.wrench_pub = self.create_publisher(WrenchStamped, "tool/contact_wrench", 10)
-        self.mesh_pub = self.create_publisher(Mesh, "surface_mesh", MESH_QOS)
-        self.points_pub = self.create_publisher(PointCloud2, "surface_points", 2)
-        self.marker_pub = self.create_publisher(Marker, "surface_marker", 2)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.anchor_sub = self.create_subscription(Marker, "anchor", self._on_anchor, ANCHOR_QOS)
+        sub = lambda t, callback: self.create_subscription(t.type, t.name, callback, t.qos)  # noqa: E731
+        pub = lambda t: self.create_publisher(t.type, t.name, t.qos)  # noqa: E731
+        self.pose_sub = sub(topics.POSE, self._on_pose)
+        self.cut_sub = sub(topics.CUT_LINE, self._on_cut_line)
+        self.anchor_sub = sub(topics.ANCHOR, self._on_anchor)
+        self.wrench_pub = pub(topics.WRENCH)
+        self.mesh_pub = pub(topics.SURFACE_MESH)
+        self.points_pub = pub(topics.SURFACE_POINTS)
+        self.marker_pub = pub(topics.SURFACE_MARKER)
+        self.diag_pub = pub(topics.DIAGNOSTICS)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_service(Trigger, "~/save", self._on_save)
         self.sim.set_tool_mode(p["tool_mode"])
@@ -130,9 +125,6 @@ class GfemNode(Node):
 
     # -- recording -------------------------------------------------------------------------------
     def _start_recording(self, path: str, layout: str) -> None:
-        from .recording import RecordingError
-        from .session import SessionRecorder
-
         try:
             self.recorder = SessionRecorder(path, self.params, layout)
         except FileExistsError:
@@ -143,11 +135,9 @@ class GfemNode(Node):
             self.get_logger().error(f"recording not started: {e} (the simulation goes on)")
             return
         self._recorded = {}
-        for endpoint, qos in ((self.pose_sub, POSE_QOS), (self.cut_sub, None), (self.anchor_sub, ANCHOR_QOS), (self.wrench_pub, None),
-                              (self.mesh_pub, MESH_QOS), (self.points_pub, None), (self.diag_pub, None)):
+        for endpoint in (self.pose_sub, self.cut_sub, self.anchor_sub, self.wrench_pub, self.mesh_pub, self.points_pub, self.diag_pub):
             topic = endpoint.topic_name  # resolved, as ros2 bag records it
-            type_name = _type_name(endpoint.msg_type)
-            self.recorder.add_topic(topic, type_name, qos or endpoint.qos_profile)
+            self.recorder.add_topic(topic, _type_name(endpoint.msg_type), endpoint.qos_profile)
             self._recorded[endpoint] = topic
         self.get_logger().info(f"recording the session to {path}")
 
@@ -201,8 +191,7 @@ class GfemNode(Node):
             self.stats["pose_resettles"] += 1
             self.get_logger().warning(f"the device stayed {self.gate.settle} poses away from the last accepted pose: "
                                       "taken as a real move (re-homed device?)", throttle_duration_sec=1.0)
-        quaternion = quaternion / np.linalg.norm(quaternion)
-        self.sim.set_tool_pose(position, quaternion)
+        self.sim.set_tool_pose(position, quaternion)  # normalises the quaternion (the one place that does)
         with self._pose_lock:
             self._pose_seq += 1
             self._pose = (position, quaternion, msg.header.stamp, arrival, self._pose_seq)
@@ -252,8 +241,6 @@ class GfemNode(Node):
         elif "error" in result:
             response.success, response.message = False, result["error"]
         else:
-            import json
-
             response.success, response.message = True, json.dumps(result)
         return response
 
@@ -346,8 +333,8 @@ class GfemNode(Node):
                     self.get_logger().warning(event, throttle_duration_sec=1.0)
                 else:
                     self.get_logger().info(event)
-            if self.sim.applied_cuts and report.cut_edges == 0:
-                self.stats["cuts_missed"] += len(self.sim.applied_cuts)
+            if report.cuts and report.cut_edges == 0:
+                self.stats["cuts_missed"] += len(report.cuts)
                 self.get_logger().warning("a cut line crossed no edge of the body", throttle_duration_sec=1.0)
             if self.recorder is not None:
                 self.recorder.write_step(self.sim, report)  # before this step's surface frames
@@ -457,14 +444,14 @@ class GfemNode(Node):
             "grabbed_nodes": 0 if sim.attachments.grab is None else int(sim.attachments.grab.nodes.size),
         }
         if sim.model.plasticity is not None:
-            d["plastic_strain_max"] = float(sim.model.plasticity.plastic_strain().max())
+            d["plastic_strain_max"] = float(sim.state.plastic_strain().max())
         d.update(self.stats)
         if self.params["record"]:
             d["recording"] = self.params["record"]
             d["recording_error"] = (self.recorder.error if self.recorder is not None else None) or self._record_error
             if self.recorder is not None:
-                d["recording_dropped"] = self.recorder.mcap.dropped  # over the writer's queue limit
-                d["recording_queued_bytes"] = self.recorder.mcap._queued_bytes
+                d["recording_dropped"] = self.recorder.dropped  # over the writer's queue limit
+                d["recording_queued_bytes"] = self.recorder.queued_bytes
         return d
 
     def _publish_diagnostics(self) -> None:
@@ -488,8 +475,6 @@ class GfemNode(Node):
 
 def _faded(model):
     """A local model the haptic loop must not render (it fades its last force to zero)."""
-    from dataclasses import replace
-
     return replace(model, force=np.full(3, np.nan))
 
 
@@ -506,6 +491,7 @@ def prefer_short_gil_slices() -> None:
 
 
 def main(args=None):
+    logs.configure()
     prefer_short_gil_slices()
     rclpy.init(args=args)
     node = None
@@ -518,7 +504,7 @@ def main(args=None):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except GfemError as e:
-        print(f"gfem_node: {e}", flush=True)
+        logging.getLogger("gfem").error("gfem_node: %s", e)
         raise SystemExit(2)
     except Exception:
         if rclpy.ok():

@@ -8,13 +8,15 @@ Read-only parameters shape the model (scene, mesh, device, tool): changing them 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
-from gfem_sim.contact import TOOL_SHAPES
-from gfem_sim.material import MATERIAL_PRESETS
+import gfem_sim
+from gfem_sim.fem.contact import TOOL_SHAPES
+from gfem_sim.fem.material import MATERIAL_PRESETS
+from gfem_sim.simulation import device_tool, Simulation
 
 
 @dataclass(frozen=True)
@@ -105,14 +107,10 @@ def simulation(params: dict, device):
     """The `gfem_sim.simulation.Simulation` these node parameters describe, on `device` (the node
     and `gfem replay` build the same one). dt = 1 / rate_hz: each step advances the wall time it
     is given."""
-    import gfem_sim
-    from gfem_sim.simulation import Simulation, device_tool
-
     p = params
     resolution = int(p["resolution"]) if str(p["resolution"]).isdigit() else str(p["resolution"])
     scene = gfem_sim.load_scene(p["scene"], resolution=resolution)
     if p.get("material"):  # sessions recorded before this parameter existed have none
-        from dataclasses import replace
 
         scene = replace(scene, material=MATERIAL_PRESETS[p["material"]])
     return Simulation(

@@ -19,17 +19,16 @@ import json
 import threading
 import time
 
+from geometry_msgs.msg import PolygonStamped, PoseStamped, WrenchStamped
 import numpy as np
 import rclpy
-from geometry_msgs.msg import PolygonStamped, PoseStamped, WrenchStamped
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from gfem_ros.motions import MOTIONS, cut_polyline, position
+from gfem_ros.rate import FixedRate
 import msg_adapters as adapt
-
-from .motions import MOTIONS, cut_polyline, position
-from .rate import FixedRate
 
 class TeleopNode(Node):
     def __init__(self, name: str = "gfem_teleop", **kwargs):

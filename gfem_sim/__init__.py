@@ -1,5 +1,7 @@
 """gfem_sim: the soft-tissue core. Galerkin multigrid + graph-based FEM on NVIDIA Warp.
 
+The library knows no ROS, no CLI and no benchmark (tests/test_layers.py checks its imports).
+
 Data flows one way: mesh -> Model -> (State, Control) -> Solver.step -> State.
 
     from gfem_sim import load_scene, State, Control, init
@@ -13,17 +15,18 @@ Data flows one way: mesh -> Model -> (State, Control) -> Solver.step -> State.
         s0, s1 = s1, s0
 """
 
-from . import device as _device
+from gfem_sim import device as _device
 
 _device.configure()  # before any module below declares a Warp kernel
 
-from .device import init  # noqa: E402
-from .errors import GfemError, MaterialError, MeshError, SceneError, SolverError  # noqa: E402
-from .material import Material  # noqa: E402
-from .model import Model, build_model  # noqa: E402
-from .scene import Scene, load_scene  # noqa: E402
-from .solver import SolverDirect, SolverGalerkinMG, SolverImplicit, SolverJacobi, SolverPCG, make_solver  # noqa: E402
-from .state import Control, State  # noqa: E402
+from gfem_sim.device import init  # noqa: E402
+from gfem_sim.errors import GfemError, MaterialError, MeshError, SceneError, SolverError  # noqa: E402
+from gfem_sim.fem.material import Material  # noqa: E402
+from gfem_sim.model import Model, build_model  # noqa: E402
+from gfem_sim.scene import Scene, load_scene  # noqa: E402
+from gfem_sim.solvers import (SolverDirect, SolverExplicit, SolverGalerkinMG, SolverImplicit, SolverJacobi,  # noqa: E402
+                              SolverPCG, make_solver)
+from gfem_sim.state import Control, State  # noqa: E402
 
 __all__ = [
     "Control",
@@ -36,6 +39,7 @@ __all__ = [
     "SceneError",
     "SolverDirect",
     "SolverError",
+    "SolverExplicit",
     "SolverGalerkinMG",
     "SolverImplicit",
     "SolverJacobi",

@@ -12,7 +12,7 @@ measured where the user sees it: at the full mesh's nodes,
 
     error = max_k max_i |x_k,i - x_ref_k,i| / max_k max_i |x_ref_k,i - X_i|
 
-(relative displacement error over the trajectory, `bench_tradeoff.trajectory_errors` with scale
+(relative displacement error over the trajectory, `trajectory.trajectory_errors` with scale
 "run"). The choice is the fastest (median step time on this device) with error <= accuracy and
 time <= budget_ms; if none meets both, the most accurate within the budget (or, with none within
 it, the fastest), reported as not meeting the target. The report says what was measured and why
@@ -25,16 +25,18 @@ its mesh (cut lines may arrive at any time, and cuts act on the sim mesh's edges
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
+import time
 
 import numpy as np
 
-from .errors import SceneError
+from gfem_sim.embedding import embedding
+from gfem_sim.errors import SceneError
+from gfem_sim.scene.solver_options import defaults, options_of, solver_from_config
+from gfem_sim.trajectory import CONFIGS, REFERENCE, make_solver, run_trajectory, Scenario, trajectory_errors
 
-__all__ = ["AUTO_DEFAULTS", "CANDIDATES", "AutoChoice", "choose"]
+__all__ = ["CANDIDATES", "AutoChoice", "choose", "make_scene_solver", "options"]
 
-AUTO_DEFAULTS = {"accuracy": 0.05, "budget_ms": 1.0e9, "calibration_steps": 10, "coarsen": True}
 """Defaults of the `solver: {name: auto}` options (no budget: the accuracy target alone)."""
 
 CANDIDATES = ("mg", "mg_newton2", "mg_cycles2", "mg_cycles4", "mg_cycles4_cholesky", "mg_cycles4_newton3", "pcg50",
@@ -69,18 +71,30 @@ class AutoChoice:
 
 
 def options(cfg: dict) -> dict:
-    """The auto options of a scene's solver mapping, defaults filled in."""
-    unknown = set(cfg) - set(AUTO_DEFAULTS) - {"name"}
+    """The auto options of a scene's solver mapping, defaults filled in (scene/solver_options.py)."""
+    allowed = options_of("auto")
+    unknown = set(cfg) - allowed - {"name"}
     if unknown:
-        raise SceneError(f"solver: {sorted(unknown)} do not apply to solver 'auto'; it takes {sorted(AUTO_DEFAULTS)}")
-    return {**AUTO_DEFAULTS, **{k: v for k, v in cfg.items() if k != "name"}}
+        raise SceneError(f"solver: {sorted(unknown)} do not apply to solver 'auto'; it takes {sorted(allowed)}")
+    return {**defaults("auto"), **{k: v for k, v in cfg.items() if k != "name"}}
+
+
+def make_scene_solver(scene, model, **overrides):
+    """`scene.make_solver(model, **overrides)`, except that `solver: auto` is measured first, on
+    this model's device and mesh (no coarser sim mesh: the caller holds this model); the solver
+    then carries the choice as `auto_report`. `gfem run` also tries coarser sim meshes (`choose`)."""
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    if overrides.get("name", scene.solver.get("name")) != "auto" or scene.solver.get("name") != "auto":
+        return scene.make_solver(model, **overrides)
+    choice = choose(scene, model.device, coarsen=False)
+    cfg = {**choice.solver, **{k: v for k, v in overrides.items() if k != "name"}}
+    solver = solver_from_config(cfg, model)
+    solver.auto_report = choice.report()
+    return solver
 
 
 def choose(scene, device, coarsen: bool | None = None, log=None) -> AutoChoice:
     """Measure the candidates on `scene` (see the module docstring) and pick one."""
-    from . import bench_tradeoff as bt
-    from .embedding import embedding
-
     opts = options(scene.solver)
     coarsen = bool(opts["coarsen"]) if coarsen is None else bool(coarsen) and bool(opts["coarsen"])
     breakable = scene.material.tensile_strength is not None or scene.material.fracture_strain is not None
@@ -89,7 +103,7 @@ def choose(scene, device, coarsen: bool | None = None, log=None) -> AutoChoice:
     say = log or (lambda m: None)
 
     full = _scenario(scene, device, steps)
-    ref = bt.run_trajectory(full, bt.make_stepper(bt.CONFIGS["direct"], full))
+    ref = run_trajectory(full, make_solver(CONFIGS[REFERENCE], full))
     if ref["failure"]:
         raise SceneError(f"solver auto: the reference solve of scene {scene.name!r} failed ({ref['failure']})")
     rest = scene.mesh.vertices
@@ -104,15 +118,15 @@ def choose(scene, device, coarsen: bool | None = None, log=None) -> AutoChoice:
     rows, runs = [], []
     for target, sim_scene, embed, scenario in meshes:
         for name in CANDIDATES:
-            run = bt.run_trajectory(scenario, bt.make_stepper(bt.CONFIGS[name], scenario))
+            run = run_trajectory(scenario, make_solver(CONFIGS[name], scenario))
             if run["failure"] or len(run["positions"]) < steps:
                 error = np.inf
             else:
                 positions = run["positions"] if embed is None else [embed @ x for x in run["positions"]]
-                error = float(bt.trajectory_errors(positions, ref["positions"], rest, scale="run").max())
+                error = float(trajectory_errors(positions, ref["positions"], rest, scale="run").max())
             step_ms = float(np.median(run["times_ms"])) if run["times_ms"] else np.inf
             rows.append({"resolution": target, "tets": sim_scene.mesh.tet_count, "config": name,
-                         "solver": dict(bt.CONFIGS[name].solver), "error": error, "step_ms": step_ms,
+                         "solver": dict(CONFIGS[name].solver), "error": error, "step_ms": step_ms,
                          "meets": bool(error <= opts["accuracy"] and step_ms <= opts["budget_ms"]), "chosen": False})
             runs.append((sim_scene, embed))
             say(f"auto: {sim_scene.mesh.tet_count} tets, {name}: error {error:.3g}, {step_ms:.2f} ms/step")
@@ -124,8 +138,6 @@ def choose(scene, device, coarsen: bool | None = None, log=None) -> AutoChoice:
 
 def _scenario(scene, device, steps):
     """`scene` from rest under its own loads (gravity, moving clamps, scripted tools)."""
-    from .bench_tradeoff import Scenario
-
     return Scenario(scene, scene.build_model(device=device), scene.dt, steps, "volume_change")
 
 

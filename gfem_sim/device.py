@@ -1,16 +1,14 @@
-"""Warp set-up: device choice (with a CPU fallback), kernel cache location, compile progress."""
+"""Warp set-up: device choice (with a CPU fallback) and the kernel cache location."""
 
 from __future__ import annotations
 
 import logging
 import os
-import sys
-import time
 from pathlib import Path
 
 import warp as wp
 
-__all__ = ["configure", "default_cache_dir", "init", "prepare_kernels"]
+__all__ = ["configure", "default_cache_dir", "init"]
 
 log = logging.getLogger("gfem")
 
@@ -51,30 +49,10 @@ def init(device: str | None = None) -> wp.context.Device:
     if device is None:
         device = "cuda" if wp.is_cuda_available() else "cpu"
     if str(device).startswith("cuda") and not wp.is_cuda_available():
-        print(f"[gfem] warning: device {device!r} requested but no CUDA device is available; using cpu", file=sys.stderr)
+        log.warning("device %r requested but no CUDA device is available; using cpu", device)
         device = "cpu"
     try:
         return wp.get_device(device)
     except Exception as exc:  # noqa: BLE001 - any CUDA start-up failure
-        print(f"[gfem] warning: device {device!r} failed to start ({exc}); using cpu", file=sys.stderr)
+        log.warning("device %r failed to start (%s); using cpu", device, exc)
         return wp.get_device("cpu")
-
-
-def prepare_kernels(device, modules=None) -> None:
-    """Load (compiling on first use) the simulation kernels up front, saying so on stderr.
-
-    The first run on a machine compiles each module (seconds each on `cpu`); later runs load
-    them from the cache in milliseconds.
-    """
-    from . import (assembly, attachments, contact, elasticity, explicit, fracture, linalg, linear_solvers, multigrid,
-                   plasticity, simulation, smoothers)
-
-    modules = modules or [elasticity, assembly, linalg, smoothers, multigrid, linear_solvers, contact, fracture,
-                          attachments, plasticity, explicit, simulation]
-    start = time.perf_counter()
-    print(f"[gfem] loading Warp kernels for {device} (compiled once, cached in {wp.config.kernel_cache_dir})", file=sys.stderr)
-    for k, module in enumerate(modules, 1):
-        t0 = time.perf_counter()
-        wp.load_module(module, device=device)
-        print(f"[gfem]   {k}/{len(modules)} {module.__name__} ({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
-    log.debug("kernels ready in %.1f s", time.perf_counter() - start)

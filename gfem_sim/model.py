@@ -15,10 +15,13 @@ import scipy.sparse as sps
 import warp as wp
 import warp.sparse as wps
 
-from .edge_energy import edge_stiffness_matrices, mat66d, vec6d
-from .errors import SceneError
-from .material import Material, lame_parameters
-from .mesh import TetMesh
+from gfem_sim.errors import SceneError
+from gfem_sim.fem.contact import contact_areas
+from gfem_sim.fem.edge_energy import edge_stiffness_matrices, mat66d, vec6d
+from gfem_sim.fem.fracture import FractureModel
+from gfem_sim.fem.material import lame_parameters, Material
+from gfem_sim.fem.plasticity import Plasticity
+from gfem_sim.mesh.tetmesh import TetMesh
 
 __all__ = ["Model", "SparsityPattern", "build_model"]
 
@@ -103,12 +106,19 @@ class Model:
     fracture: object = None
     """FractureModel when the material has a tensile strength (stress-driven fracture), else None."""
     plasticity: object = None
-    """Plasticity when the material has a yield strain (it writes `dm_inv`), else None."""
+    """Plasticity (flow parameters) when the material has a yield strain, else None; the plastic
+    state itself is part of each State."""
 
     @property
     def can_break(self) -> bool:
         """Whether a step can damage edges by itself (stress or ductile fracture), not only cuts."""
         return self.fracture is not None or (self.plasticity is not None and self.plasticity.can_break)
+
+    @property
+    def size(self) -> float:
+        """Largest extent of the rest bounding box [m]."""
+        lo, hi = self.mesh.bounds
+        return float(np.max(hi - lo))
 
     @property
     def node_count(self) -> int:
@@ -218,16 +228,10 @@ def build_model(
         edge_inv_len2=arr(inv_len2, vec6d),
         edge_stiffness=arr(edge_C, mat66d),
     )
-    from .contact import contact_areas
-
     model.contact_area = arr(contact_areas(mesh), wp.float64)
     if material.tensile_strength is not None:
-        from .fracture import FractureModel
-
         model.fracture = FractureModel(model, material.tensile_strength, fracture_radius)
     if material.yield_strain is not None:
-        from .plasticity import Plasticity
-
         model.plasticity = Plasticity(model, material.yield_strain, material.hardening, material.fracture_strain)
     return model
 

@@ -14,22 +14,29 @@ surface is rebuilt only when the damage changed (its topology), and evaluated ev
 
 from __future__ import annotations
 
+from dataclasses import dataclass, replace
+from pathlib import Path
 import threading
 import time
-from dataclasses import dataclass, replace
 
 import numpy as np
 import warp as wp
 
-from . import linalg
-from .attachments import Attachments, checked_sphere
-from .contact import Tool, quaternion_to_matrix
-from .errors import GfemError
-from .fracture import cut_polyline
-from .haptics import LocalContactModel
-from .host_copy import HostCopies
-from .state import State
-from .visual import build_visual_surface
+from gfem_sim.auto import make_scene_solver
+from gfem_sim.commands import Cut, Pin, Release, SetToolMode
+from gfem_sim.errors import GfemError
+from gfem_sim.fem.attachments import Attachments, checked_sphere, Springs
+from gfem_sim.fem.contact import quaternion_to_matrix, Tool
+from gfem_sim.fem.fracture import cut_polyline, swept_polyline_triangles
+from gfem_sim.haptics.local_model import LocalContactSolver
+from gfem_sim.haptics.rendering import LocalContactModel
+from gfem_sim.host_copy import HostCopies
+from gfem_sim.indentation import indentation_tool
+from gfem_sim.linalg import sparse as linalg
+from gfem_sim.solvers.multigrid import SolverGalerkinMG
+from gfem_sim.state import State
+from gfem_sim.export import export_surface, export_tet_mesh
+from gfem_sim.visual import build_visual_surface
 
 __all__ = ["Simulation", "StepReport", "device_tool"]
 
@@ -73,6 +80,14 @@ class StepReport:
     finite: bool
     force: np.ndarray
     """Force on the tool [N], world frame."""
+    tool_position: np.ndarray = None
+    """The tool position this step used [m] (3,)."""
+    tool_orientation: np.ndarray = None
+    """The tool orientation this step used, unit quaternion (x, y, z, w)."""
+    cuts: list = None
+    """The `commands.Cut`s applied at the start of this step."""
+    commands: list = None
+    """The anchor and mode requests (`commands.Pin`, `Release`, `SetToolMode`) applied at its start."""
     anchor_events: list = None
     """What the anchor and brush requests of this step did, one line each (for the log)."""
     rolled_back: bool = False
@@ -90,8 +105,6 @@ def device_tool(scene, shape: str = "sphere", radius: float = 0.005, smoothing: 
     iteration per step lags the converged force by ~0.3 s and overshoots it twice on a 2 s
     palpation (block, 2k tets), with 0.5 h and two iterations it follows it within a few
     percent (docs/node.md)."""
-    from .cli import indentation_tool
-
     tool = indentation_tool(scene, shape, radius, depth=-0.01)
     return replace(tool, smoothing=tool.smoothing * smoothing / 0.05)
 
@@ -125,7 +138,9 @@ class Simulation:
         self.scene = scene
         self.dt = float(scene.dt if dt is None else dt)
         self.model = scene.build_model(device)
-        self.solver = scene.make_solver(self.model, **(solver_overrides or {}))
+        self.solver = make_scene_solver(scene, self.model, **(solver_overrides or {}))
+        self.local_solver = LocalContactSolver(self.solver)
+        """Computes the local contact model after each step (haptics/local_model.py)."""
         self.tool = tool if tool is not None else device_tool(scene)
         self.cut_direction = np.asarray(cut_direction, float)
         self.cut_depth = float(cut_depth)
@@ -165,13 +180,11 @@ class Simulation:
 
     def cut(self, polyline, direction=None, depth: float | None = None) -> None:
         """Queue a cut: `polyline` (k, 3) [m] swept `depth` along `direction`, applied next step."""
-        from .fracture import swept_polyline_triangles
-
         direction = self.cut_direction if direction is None else np.asarray(direction, float)
         depth = self.cut_depth if depth is None else float(depth)
         swept_polyline_triangles(polyline, direction, depth)  # validate now, in the caller's thread
         with self._lock:
-            self._cuts.append((np.asarray(polyline, float), direction, depth))
+            self._cuts.append(Cut(np.asarray(polyline, float), direction, depth))
 
     def pin(self, anchor_id: int, center, radius: float) -> None:
         """Queue an anchor: pin the free nodes within `radius` [m] of `center` [m] where they are
@@ -179,12 +192,12 @@ class Simulation:
         its centre: retraction); with another radius it is replaced."""
         center, radius = checked_sphere(center, radius)  # refused now, in the caller's thread
         with self._lock:
-            self._anchor_ops.append(("pin", int(anchor_id), center, radius))
+            self._commands.append(Pin(int(anchor_id), center, radius))
 
     def release(self, anchor_id: int | None = None) -> None:
         """Queue the release of anchor `anchor_id` (None: of all anchors)."""
         with self._lock:
-            self._anchor_ops.append(("release", anchor_id))
+            self._commands.append(Release(anchor_id))
 
     def set_tool_mode(self, mode: str) -> None:
         """"contact": the tool pushes; "brush": it also grabs the surface it touches and drags it
@@ -192,25 +205,23 @@ class Simulation:
         if mode not in ("contact", "brush"):
             raise GfemError(f"tool mode is {mode!r}; allowed: contact, brush")
         with self._lock:
-            self._anchor_ops.append(("mode", mode))
+            self._commands.append(SetToolMode(mode))
 
     # -- the step (one thread) ---------------------------------------------------------------
     def reset(self) -> None:
         """Back to the rest state: no damage, no motion, tool parked where it was set."""
         self.state.assign(self._rest)
         self._next.assign(self._rest)
-        if self.model.plasticity is not None:
-            self.model.plasticity.reset()
         # A new version makes the multigrid re-check the (now empty) damage and undo its splits.
         self.state.damage_version = self._next.damage_version = getattr(self, "_version", 0) + 1
         self._version = self.state.damage_version
         with self._lock:
             self._pose = (self.tool.position.copy(), self.tool.orientation.copy())
             self._cuts = []
-            self._anchor_ops = []
+            self._commands = []
         self.attachments.release()
         self.attachments.end_grab()
-        self.control.set_springs([], [], [])
+        self.control.set_springs(Springs.empty())
         self._springs_version = self.attachments.version
         self.time = 0.0
         self.steps = 0
@@ -225,14 +236,11 @@ class Simulation:
         t0 = time.perf_counter()
         with self._lock:
             (p, q), cuts, self._cuts = self._pose, self._cuts, []
-            anchor_ops, self._anchor_ops = self._anchor_ops, []
-        cut_count = sum(cut_polyline(self.model, self.state, *c) for c in cuts)
-        self.applied_cuts = cuts  # (polyline, direction, depth) of this step, for recording
-        self.step_pose = (p, q)
+            commands, self._commands = self._commands, []
+        cut_count = sum(cut_polyline(self.model, self.state, c.polyline, c.direction, c.depth) for c in cuts)
         self.tool = replace(self.tool, position=p, orientation=q)
         self.control.set_tools([self.tool])
-        self.applied_anchor_ops = anchor_ops  # for recording, like the cuts
-        events = self._attach(anchor_ops)
+        events = self._attach(commands)
         solver, rolled_back, recovered = self.solver, False, True
         solver.step(self.state, self._next, self.control, self.dt)
         if not self._sane(solver, self.state, self._next):
@@ -255,7 +263,7 @@ class Simulation:
         t1 = time.perf_counter()
         force, torque, _ = self.solver.contact_wrench(self.state, self.control, node_forces=False)
         if self.steps % self.stiffness_every == 0 or not np.any(self._stiffness):
-            local = self.solver.contact_stiffness(self.state, self.control, self.dt)
+            local = self.local_solver.stiffness(self.state, self.control, self.dt)
             self._stiffness, self._torque_stiffness = local.stiffness, local.torque_stiffness
         self.local_model = LocalContactModel(p.copy(), force[0], torque[0], self._stiffness, self._torque_stiffness, self.time)
         local_ms = 1e3 * (time.perf_counter() - t1)
@@ -270,6 +278,7 @@ class Simulation:
             time=self.time, step_ms=1e3 * (time.perf_counter() - t0), local_model_ms=local_ms,
             damaged_edges=damaged, cut_edges=cut_count, topology_changed=changed,
             residual=residual, finite=bool(np.all(np.isfinite(force))), force=force[0],
+            tool_position=p, tool_orientation=q, cuts=cuts, commands=commands,
             anchor_events=events, rolled_back=rolled_back, recovered=recovered,
         )
 
@@ -279,8 +288,8 @@ class Simulation:
         a, events = self.attachments, []
         positions = None
         for op in ops:
-            if op[0] == "pin":
-                _, anchor_id, center, radius = op
+            if isinstance(op, Pin):
+                anchor_id, center, radius = op.anchor_id, op.center, op.radius
                 old = a.anchors.get(anchor_id)
                 if old is not None and old.radius == radius:
                     a.move(anchor_id, center)
@@ -292,15 +301,15 @@ class Simulation:
                     events.append(f"anchor {anchor_id}: pinned {count} nodes within {radius} m of {np.round(center, 6).tolist()}")
                 except GfemError as exc:
                     events.append(f"not pinned: {exc}")
-            elif op[0] == "release":
-                count = a.release(op[1])
-                events.append(f"anchor {'all' if op[1] is None else op[1]}: released {count}")
-            elif op[0] == "mode" and op[1] != self.tool_mode:
-                self.tool_mode = op[1]
-                if op[1] == "contact" and a.grab is not None:
+            elif isinstance(op, Release):
+                count = a.release(op.anchor_id)
+                events.append(f"anchor {'all' if op.anchor_id is None else op.anchor_id}: released {count}")
+            elif isinstance(op, SetToolMode) and op.mode != self.tool_mode:
+                self.tool_mode = op.mode
+                if op.mode == "contact" and a.grab is not None:
                     a.end_grab()
                     events.append("brush: released")
-                events.append(f"tool mode: {op[1]}")
+                events.append(f"tool mode: {op.mode}")
         if self.tool_mode == "brush" and a.grab is None:
             positions = self.positions() if positions is None else positions
             count = a.start_grab(self.tool, positions, self.brush_reach)
@@ -309,7 +318,7 @@ class Simulation:
         # Upload only what changed: a grab's targets move with the tool every step, anchors only
         # when pinned, moved or released.
         if a.grab is not None or a.version != self._springs_version:
-            self.control.set_springs(*a.springs(self.tool), grab=a.grab_springs(self.tool))
+            self.control.set_springs(a.springs(self.tool), grab=a.grab_springs(self.tool))
             self._springs_version = a.version
         return events
 
@@ -319,15 +328,11 @@ class Simulation:
         trimesh) into `directory`. The .vtu loads back as a scene mesh (`mesh: {type: file}`):
         the sculpted shape becomes a new scene's rest shape. Returns the paths and whether the
         written surface is watertight."""
-        from pathlib import Path
-
-        from .visual import export_surface, export_tet_mesh
-
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         positions = self.positions()
         tets, surface = directory / f"{stem}.vtu", directory / f"{stem}{surface_format}"
-        plastic = self.model.plasticity.plastic_strain() if self.model.plasticity is not None else None
+        plastic = self.state.plastic_strain() if self.state.plastic is not None else None
         export_tet_mesh(tets, self.model.mesh, positions, self.state.damage.numpy() != 0, plastic)
         export_surface(surface, self.visual, positions)
         mesh = self.visual.to_trimesh(positions)
@@ -369,8 +374,6 @@ class Simulation:
         """The paper's multigrid with l1-Jacobi smoothing (never overshoots, see smoothers.py) and
         two more Newton iterations than the scene asks for, with a line search."""
         if self._safe is None:
-            from .solver import SolverGalerkinMG
-
             grid = getattr(getattr(self.solver, "hierarchy", None), "grid", "50/all")
             newton = getattr(self.solver, "newton_iterations", 1) + 2
             self._safe = SolverGalerkinMG(self.model, grid, "paper", newton_iterations=newton, line_search=True)

@@ -9,6 +9,10 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from gfem_sim.fem.attachments import Springs
+from gfem_sim.fem.contact import ToolData
+from gfem_sim.fem.plasticity import PlasticState
+
 __all__ = ["Control", "State"]
 
 
@@ -30,6 +34,9 @@ class State:
         self.cut_parameter = wp.full(model.edge_count, np.nan, dtype=wp.float64, device=model.device)
         """Where a cut crossed each damaged edge, as a fraction from its first node (NaN: midpoint,
         for stress damage), shape (edge_count,), float64. Read by the visual surface."""
+        self._tet_count = model.tet_count
+        self.plastic = PlasticState(model) if model.plasticity is not None else None
+        """The plastic state of each tet (fem/plasticity.py), or None for an elastic material."""
         self.damage_version = 0
         """Bumped by every cut applied to this state (host side), so solvers notice new damage
         without reading the device when no stress fracture can occur."""
@@ -39,6 +46,8 @@ class State:
         wp.copy(self.velocities, other.velocities)
         wp.copy(self.damage, other.damage)
         wp.copy(self.cut_parameter, other.cut_parameter)
+        if self.plastic is not None:
+            self.plastic.assign(other.plastic)
         self.damage_version = other.damage_version
 
     @property
@@ -47,6 +56,10 @@ class State:
 
     def numpy(self) -> tuple[np.ndarray, np.ndarray]:
         return self.positions.numpy(), self.velocities.numpy()
+
+    def plastic_strain(self) -> np.ndarray:
+        """Accumulated equivalent plastic strain of each tet [-] (host copy; zeros if elastic)."""
+        return self.plastic.alpha.numpy() if self.plastic is not None else np.zeros(self._tet_count)
 
 
 MAX_TOOLS = 4
@@ -66,8 +79,6 @@ class Control:
     """
 
     def __init__(self, model):
-        from .contact import ToolData
-
         self.fixed_velocity = wp.zeros(model.node_count, dtype=wp.vec3d, device=model.device)
         self.external_force = wp.zeros(model.node_count, dtype=wp.vec3d, device=model.device)
         self.tool_data = wp.zeros(MAX_TOOLS, dtype=ToolData, device=model.device)
@@ -79,14 +90,13 @@ class Control:
         self.spring_stiffness = wp.zeros(capacity, dtype=wp.float64, device=model.device)
         self.spring_count_device = wp.zeros(1, dtype=wp.int32, device=model.device)
         self.spring_count = 0
-        self.grab = None
-        """(nodes, targets, stiffness) of the springs tool 0 holds (its brush grab), or None: their
-        reaction is part of that tool's wrench."""
+        self.grab: Springs | None = None
+        """The springs tool 0 holds (its brush grab), or None: their reaction is part of that
+        tool's wrench."""
 
-    def set_springs(self, nodes, targets, stiffness, grab=None) -> None:
-        """Zero-rest-length springs [N/m] between `nodes` (k,) and `targets` (k, 3) [m] for the next
-        step; `grab`: the (nodes, targets, stiffness) among them that tool 0 holds."""
-        nodes = np.asarray(nodes, np.int32)
+    def set_springs(self, springs: Springs, grab: Springs | None = None) -> None:
+        """The springs of the next step; `grab`: those among them that tool 0 holds."""
+        nodes, targets, stiffness = np.asarray(springs.nodes, np.int32), springs.targets, springs.stiffness
         k = int(nodes.shape[0])
         if k > self.spring_node.shape[0]:
             raise ValueError(f"at most {self.spring_node.shape[0]} springs, got {k}")
@@ -97,12 +107,10 @@ class Control:
             wp.copy(self.spring_stiffness, wp.array(np.asarray(stiffness, np.float64), dtype=wp.float64, device=device), count=k)
         self.spring_count_device.fill_(k)
         self.spring_count = k
-        self.grab = grab if grab is not None and len(grab[0]) else None
+        self.grab = grab if grab is not None and len(grab.nodes) else None
 
     def set_tools(self, tools) -> None:
         """The tools of the next step (at most MAX_TOOLS), with their end-of-step poses."""
-        from .contact import ToolData
-
         tools = list(tools)
         if len(tools) > MAX_TOOLS:
             raise ValueError(f"at most {MAX_TOOLS} tools, got {len(tools)}")

@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 
 import gfem_sim
-from gfem_sim.device import prepare_kernels
+from gfem_sim import logs
+from gfem_sim.kernels import prepare_kernels
 
 
 def pytest_sessionstart(session):
+    logs.configure()  # compile progress on the terminal
     device = gfem_sim.init("cpu")
     capture = session.config.pluginmanager.getplugin("capturemanager")
     if capture is not None:

@@ -7,12 +7,13 @@ import sys
 import numpy as np
 import pytest
 
+from gfem_app.bench import tradeoff as bt
 import gfem_sim
-from gfem_sim import bench_tradeoff as bt
 from gfem_sim.auto import _scenario, choose
 from gfem_sim.embedding import embedding
 from gfem_sim.errors import SceneError
-from gfem_sim.scene import load_scene, solver_from_config
+from gfem_sim.scene.scene import load_scene
+from gfem_sim.scene.solver_options import solver_from_config
 
 STEPS = 6
 
@@ -85,7 +86,7 @@ def test_gfem_run_with_an_auto_scene_reports_its_choice(tmp_path):
         "fixed:\n  - slab: {axis: x, end: min, thickness: 1.0e-6}\n"
         "dt: 0.005\nsteps: 4\nresolution: 1500\nmetrics: [tip_deflection]\n"
         "solver: {name: auto, accuracy: 0.2, calibration_steps: 4}\n")
-    out = subprocess.run([sys.executable, "-m", "gfem_sim.cli", "run", str(tmp_path / "auto_cantilever.yaml"), "--device", "cpu",
+    out = subprocess.run([sys.executable, "-m", "gfem_app.cli", "run", str(tmp_path / "auto_cantilever.yaml"), "--device", "cpu",
                           "--json"], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout)

@@ -10,7 +10,7 @@ import pytest
 
 
 def _gfem(*args, timeout=600):
-    out = subprocess.run([sys.executable, "-m", "gfem_sim.cli", *args], capture_output=True, text=True, timeout=timeout)
+    out = subprocess.run([sys.executable, "-m", "gfem_app.cli", *args], capture_output=True, text=True, timeout=timeout)
     assert out.returncode == 0, out.stderr
     return out
 
@@ -42,6 +42,6 @@ def test_bench_tradeoff_writes_every_output_and_redraws_from_json(tmp_path):
 
 
 def test_a_bad_configuration_is_refused_by_name():
-    out = subprocess.run([sys.executable, "-m", "gfem_sim.cli", "bench", "tradeoff", "--configs", "mg,nope", "--device", "cpu"],
+    out = subprocess.run([sys.executable, "-m", "gfem_app.cli", "bench", "tradeoff", "--configs", "mg,nope", "--device", "cpu"],
                          capture_output=True, text=True, timeout=300)
     assert out.returncode != 0 and "nope" in out.stderr and "Traceback" not in out.stderr

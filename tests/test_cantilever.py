@@ -9,9 +9,9 @@ resolution (~20k tets) is the smallest at which the error is inside 10 %.
 import numpy as np
 import pytest
 
-from gfem_sim import Control, State, SolverDirect
+from gfem_sim import Control, SolverDirect, State
 from gfem_sim.metrics import scene_metrics
-from gfem_sim.scene import load_scene
+from gfem_sim.scene.scene import load_scene
 
 
 def _static_error(device, resolution):

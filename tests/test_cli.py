@@ -8,7 +8,7 @@ import pytest
 
 
 def _gfem(*args):
-    return subprocess.run([sys.executable, "-m", "gfem_sim.cli", *args], capture_output=True, text=True, timeout=600)
+    return subprocess.run([sys.executable, "-m", "gfem_app.cli", *args], capture_output=True, text=True, timeout=600)
 
 
 def test_run_json_reports_the_required_fields():

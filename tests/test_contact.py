@@ -1,18 +1,20 @@
 """Tool contact in the implicit step, the wrench, and the 1 kHz local contact model."""
 
+from dataclasses import replace
 import json
 import subprocess
 import sys
-from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from gfem_sim import Control, SolverDirect, SolverGalerkinMG, State, build_model, mesh
-from gfem_sim.cli import hertz_force, indentation_tool
-from gfem_sim.contact import Tool
-from gfem_sim.haptics import HapticModel, LocalContactModel
-from gfem_sim.scene import load_scene
+from gfem_sim import build_model, Control, SolverDirect, SolverGalerkinMG, State
+from gfem_sim.fem.contact import Tool
+from gfem_sim.haptics.local_model import LocalContactSolver
+from gfem_sim.haptics.rendering import HapticModel, LocalContactModel
+from gfem_sim.indentation import hertz_force, indentation_tool
+import gfem_sim.mesh as mesh
+from gfem_sim.scene.scene import load_scene
 
 
 def _quarter_block(device, tets):
@@ -61,7 +63,7 @@ def test_hertz_indentation_within_15_percent_and_better_when_refined(device):
 
 
 def test_cli_reports_force_and_hertz_force():
-    out = subprocess.run([sys.executable, "-m", "gfem_sim.cli", "run", "block", "--tool", "sphere", "--tool-radius", "0.01",
+    out = subprocess.run([sys.executable, "-m", "gfem_app.cli", "run", "block", "--tool", "sphere", "--tool-radius", "0.01",
                           "--indent", "0.0008", "--static", "--json", "--device", "cpu"], capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr
     r = json.loads(out.stdout)
@@ -108,6 +110,7 @@ def test_a_fast_tool_in_and_out_is_stable(block):
     tissue returns to rest."""
     scene, model = block
     solver = SolverGalerkinMG(model, grid="50/all")
+    lm = LocalContactSolver(solver)
     dt, v, depth = 0.005, 1.0, 0.008
     tool = indentation_tool(scene, "sphere", 0.005, 0.0)
     a, b, control = State(model), State(model), Control(model)
@@ -144,15 +147,16 @@ def test_local_model_predicts_the_next_step(block):
     for _ in range(60):  # settle
         solver.step(a, b, control, dt)
         a, b = b, a
-    local = solver.contact_stiffness(a, control, dt)  # SolverDirect's default: "direct"
-    assert solver.contact_stiffness_info["method"] == "direct"
+    lm = LocalContactSolver(solver)
+    local = lm.stiffness(a, control, dt)  # SolverDirect's default: "direct"
+    assert lm.info["method"] == "direct"
     # The multigrid solver (the node's) factorising A gets the same stiffness; its default, pcg,
     # agrees to its tolerance (see the pcg tests below); refining with its own cycle converges
     # slowly on the stiff contact rows (measured 20 % after 32).
     mg = SolverGalerkinMG(model, grid="50/all")
-    assert np.allclose(mg.contact_stiffness(a, control, dt, method="direct").stiffness, local.stiffness, rtol=1e-6, atol=1e-9)
-    assert np.linalg.norm(mg.contact_stiffness(a, control, dt).stiffness - local.stiffness) < 0.01 * np.linalg.norm(local.stiffness)
-    refined = mg.contact_stiffness(a, control, dt, method="refine", refinements=32).stiffness
+    assert np.allclose(LocalContactSolver(mg).stiffness(a, control, dt, method="direct").stiffness, local.stiffness, rtol=1e-6, atol=1e-9)
+    assert np.linalg.norm(LocalContactSolver(mg).stiffness(a, control, dt).stiffness - local.stiffness) < 0.01 * np.linalg.norm(local.stiffness)
+    refined = LocalContactSolver(mg).stiffness(a, control, dt, method="refine", refinements=32).stiffness
     assert np.linalg.norm(refined - local.stiffness, 2) < 0.3 * np.linalg.norm(local.stiffness, 2)
     for dp in (np.array([0.0, 0.0, -1e-4]), np.array([1e-4, 0.0, 0.0]), np.array([0.0, 0.0, 1e-4])):
         moved = Control(model)
@@ -170,6 +174,7 @@ def _pressed(block, depth=0.0015, steps=30):
     """The multigrid solver after `steps` steps with a 1 cm sphere `depth` into the block."""
     scene, model = block
     solver = SolverGalerkinMG(model, grid="50/all")
+    lm = LocalContactSolver(solver)
     tool = indentation_tool(scene, "sphere", 0.01, depth)
     a, b, control = State(model), State(model), Control(model)
     control.set_tools([tool])
@@ -190,18 +195,19 @@ def test_pcg_local_model_matches_direct(block):
     haptic target is 5 %). The same from a solver without its own multigrid (SolverDirect,
     method="pcg": it builds a hierarchy)."""
     solver, a, _, control, _, dt = _pressed(block)
-    direct = solver.contact_stiffness(a, control, dt, method="direct")
-    pcg = solver.contact_stiffness(a, control, dt, warm_start=False)
-    info = solver.contact_stiffness_info
+    lm = LocalContactSolver(solver)
+    direct = lm.stiffness(a, control, dt, method="direct")
+    pcg = lm.stiffness(a, control, dt, warm_start=False)
+    info = lm.info
     assert info["method"] == "pcg" and info["converged"] and not info["warm_start"], info
-    assert info["active_nodes"] > 0 and all(0 < k < solver.contact_max_iterations for k in info["iterations"]), info
-    assert all(r <= solver.contact_tol for r in info["residuals"]), info
-    assert info["stiffness_error_estimate"] <= 3 * solver.contact_stiffness_tol, info  # the sum of three solves' bounds
+    assert info["active_nodes"] > 0 and all(0 < k < lm.max_iterations for k in info["iterations"]), info
+    assert all(r <= lm.tol for r in info["residuals"]), info
+    assert info["stiffness_error_estimate"] <= 3 * lm.stiffness_tol, info  # the sum of three solves' bounds
     assert _relative_error(pcg.stiffness, direct.stiffness) < 0.01, (pcg.stiffness, direct.stiffness)
     assert np.allclose(pcg.force, direct.force) and np.allclose(pcg.torque, direct.torque)
     # A sphere's contact forces pass through its centre: no torque response, and no torque solves.
     assert np.abs(pcg.torque_stiffness).max() < 1e-9 * np.abs(direct.stiffness).max() * 0.01 and info["torque_iterations"] == []
-    other = SolverDirect(block[1]).contact_stiffness(a, control, dt, method="pcg").stiffness
+    other = LocalContactSolver(SolverDirect(block[1])).stiffness(a, control, dt, method="pcg").stiffness
     assert _relative_error(other, direct.stiffness) < 0.01
 
 
@@ -211,6 +217,7 @@ def test_pcg_torque_stiffness_of_an_off_centre_capsule(block):
     alone, without the adjoint correction, was 4 % off)."""
     scene, model = block
     solver = SolverGalerkinMG(model, grid="50/all")
+    lm = LocalContactSolver(solver)
     tool = indentation_tool(scene, "capsule", 0.004, 0.001)
     tool = replace(tool, position=tool.position + np.array([0.004, 0.002, 0.0]))
     a, b, control = State(model), State(model), Control(model)
@@ -218,9 +225,9 @@ def test_pcg_torque_stiffness_of_an_off_centre_capsule(block):
     for _ in range(30):
         solver.step(a, b, control, scene.dt)
         a, b = b, a
-    direct = solver.contact_stiffness(a, control, scene.dt, method="direct")
-    pcg = solver.contact_stiffness(a, control, scene.dt, warm_start=False)
-    info = solver.contact_stiffness_info
+    direct = lm.stiffness(a, control, scene.dt, method="direct")
+    pcg = lm.stiffness(a, control, scene.dt, warm_start=False)
+    info = lm.info
     assert info["converged"] and len(info["torque_iterations"]) == 3 and min(info["torque_iterations"]) > 0, info
     assert np.linalg.norm(direct.torque_stiffness) > 1e-3 * np.linalg.norm(direct.stiffness) * tool.radius
     assert _relative_error(pcg.stiffness, direct.stiffness) < 0.01
@@ -232,15 +239,16 @@ def test_pcg_warm_start_needs_fewer_iterations(block):
     solutions converge in fewer iterations than from zero (measured 2, 2, 2 against 5, 4, 8),
     to the same accuracy."""
     solver, a, b, control, tool, dt = _pressed(block)
-    solver.contact_stiffness(a, control, dt)
+    lm = LocalContactSolver(solver)
+    lm.stiffness(a, control, dt)
     moved = Control(block[1])
     moved.set_tools([replace(tool, position=tool.position - np.array([0.0, 0.0, 2e-5]))])
     solver.step(a, b, moved, dt)
-    warm = solver.contact_stiffness(b, moved, dt)
-    warm_info = solver.contact_stiffness_info
-    cold = solver.contact_stiffness(b, moved, dt, warm_start=False)
-    cold_info = solver.contact_stiffness_info
-    direct = solver.contact_stiffness(b, moved, dt, method="direct")
+    warm = lm.stiffness(b, moved, dt)
+    warm_info = lm.info
+    cold = lm.stiffness(b, moved, dt, warm_start=False)
+    cold_info = lm.info
+    direct = lm.stiffness(b, moved, dt, method="direct")
     assert warm_info["warm_start"] and not cold_info["warm_start"]
     assert warm_info["converged"] and cold_info["converged"]
     assert sum(warm_info["iterations"]) < sum(cold_info["iterations"]), (warm_info, cold_info)
@@ -253,26 +261,28 @@ def test_pcg_reports_when_it_stops_at_the_cap(block, caplog):
     info says it did not converge (residuals and the error estimate above their tolerances),
     and the log warns; the next call converges again."""
     solver, a, _, control, _, dt = _pressed(block)
+    lm = LocalContactSolver(solver)
     with caplog.at_level("WARNING", logger="gfem"):
-        capped = solver.contact_stiffness(a, control, dt, warm_start=False, max_iterations=1)
-    info = solver.contact_stiffness_info
+        capped = lm.stiffness(a, control, dt, warm_start=False, max_iterations=1)
+    info = lm.info
     assert not info["converged"] and info["iterations"] == [1, 1, 1], info
-    assert any(r > solver.contact_tol for r in info["residuals"])
-    assert info["stiffness_error_estimate"] > solver.contact_stiffness_tol
+    assert any(r > lm.tol for r in info["residuals"])
+    assert info["stiffness_error_estimate"] > lm.stiffness_tol
     assert np.all(np.isfinite(capped.stiffness)) and "did not meet its tolerances" in caplog.text
-    solver.contact_stiffness(a, control, dt)
-    assert solver.contact_stiffness_info["converged"]
+    lm.stiffness(a, control, dt)
+    assert lm.info["converged"]
 
 
 def test_local_model_without_contact_solves_nothing(block, monkeypatch):
     scene, model = block
     solver = SolverGalerkinMG(model, grid="50/all")
+    lm = LocalContactSolver(solver)
     state, control = State(model), Control(model)
     control.set_tools([indentation_tool(scene, "sphere", 0.01, -0.001)])  # 1 mm above the surface
-    monkeypatch.setattr(solver, "_assemble", lambda *args, **kwargs: pytest.fail("assembled without contact"))
-    local = solver.contact_stiffness(state, control, scene.dt)
+    monkeypatch.setattr(solver, "assemble_system", lambda *args, **kwargs: pytest.fail("assembled without contact"))
+    local = lm.stiffness(state, control, scene.dt)
     assert np.all(local.stiffness == 0.0) and np.all(local.torque_stiffness == 0.0) and np.all(local.force == 0.0)
-    assert solver.contact_stiffness_info["active_nodes"] == 0 and solver.contact_stiffness_info["iterations"] == [0, 0, 0]
+    assert lm.info["active_nodes"] == 0 and lm.info["iterations"] == [0, 0, 0]
 
 
 def _contact_model(x0, K=-100.0):
@@ -360,7 +370,7 @@ def test_node_step_on_cuda_matches_cpu():
             assert not report.rolled_back
             forces.append(report.force)
             stiffness.append(sim.local_model.stiffness)
-        runs[dev] = np.array(forces), np.array(stiffness), sim.solver.contact_stiffness_tol
+        runs[dev] = np.array(forces), np.array(stiffness), sim.local_solver.stiffness_tol
     (f_cpu, k_cpu, tol), (f_gpu, k_gpu, _) = runs["cpu"], runs["cuda:0"]
     assert np.abs(f_cpu[:, 2]).max() > 0.05  # in contact
     assert np.abs(f_gpu - f_cpu).max() <= 1e-8 * np.abs(f_cpu).max()

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import warp as wp
 
-from gfem_sim import elasticity
-from gfem_sim.edge_energy import edge_stiffness_matrices, mat66d, vec6d
-from gfem_sim.material import MATERIAL_MODELS, Material, lame_parameters
+from gfem_sim.fem import elasticity
+from gfem_sim.fem.edge_energy import edge_stiffness_matrices, mat66d, vec6d
+from gfem_sim.fem.material import MATERIAL_MODELS, lame_parameters, Material
 
 MODELS = list(MATERIAL_MODELS)
 

@@ -6,12 +6,14 @@ import textwrap
 import numpy as np
 import pytest
 
-from gfem_sim import SceneError, mesh as meshes
-from gfem_sim.explicit import SolverExplicit, critical_time_step, wave_speed
-from gfem_sim.material import Material
+from gfem_sim import SceneError
+from gfem_sim.fem.material import Material
+import gfem_sim.mesh as meshes
 from gfem_sim.model import build_model
-from gfem_sim.scene import load_scene, solver_from_config
-from gfem_sim.solver import make_solver
+from gfem_sim.scene.scene import load_scene
+from gfem_sim.scene.solver_options import solver_from_config
+from gfem_sim.solvers.explicit import critical_time_step, SolverExplicit, wave_speed
+from gfem_sim.solvers.registry import make_solver
 from gfem_sim.state import Control, State
 
 TISSUE = Material("neohookean", 1.0e4, 0.45, 1000.0)

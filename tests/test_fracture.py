@@ -8,10 +8,11 @@ import sys
 import numpy as np
 import pytest
 
-from gfem_sim import Control, Material, SolverDirect, SolverGalerkinMG, State, build_model, mesh
-from gfem_sim.fracture import cut_polyline, cut_swept_segment
+from gfem_sim import build_model, Control, Material, SolverDirect, SolverGalerkinMG, State
+from gfem_sim.fem.fracture import cut_polyline, cut_swept_segment
+import gfem_sim.mesh as mesh
 from gfem_sim.metrics import pieces
-from gfem_sim.scene import load_scene
+from gfem_sim.scene.scene import load_scene
 from gfem_sim.visual import build_visual_surface
 
 
@@ -194,7 +195,7 @@ def test_bad_cuts_are_refused(device):
 
 
 def _gfem(*args):
-    return subprocess.run([sys.executable, "-m", "gfem_sim.cli", *args], capture_output=True, text=True, timeout=900)
+    return subprocess.run([sys.executable, "-m", "gfem_app.cli", *args], capture_output=True, text=True, timeout=900)
 
 
 def test_charpy_splits_into_two_pieces_with_a_load_cmod_curve(tmp_path):

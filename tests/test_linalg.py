@@ -6,8 +6,8 @@ import scipy.sparse as sps
 import warp as wp
 import warp.sparse as wps
 
-from gfem_sim import linalg
-from gfem_sim.linalg import mat12d, vec12d
+from gfem_sim.linalg import sparse as linalg
+from gfem_sim.linalg.sparse import mat12d, vec12d
 
 
 def _bsr(dense, bs, device):

@@ -12,8 +12,8 @@ import pytest
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 from gfem_sim import SceneError, SolverError, State
-from gfem_sim.hierarchy import build_hierarchy, rebuild_for_damage
-from gfem_sim.scene import load_scene
+from gfem_sim.linalg.hierarchy import build_hierarchy, rebuild_for_damage
+from gfem_sim.scene.scene import load_scene
 
 PUSH_N = 0.05
 """Force [N] on prong A's tip face, out of the fork's plane (+z): it bends A by about 2 cm over

@@ -8,8 +8,9 @@ import pytest
 import scipy.spatial
 import trimesh
 
-from gfem_sim import mesh as gm
 from gfem_sim.errors import MeshError
+import gfem_sim.mesh as gm
+from gfem_sim.mesh import lattice
 
 UNIT_TET = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
 
@@ -378,7 +379,7 @@ def test_pinched_cubes_are_filled():
     keep = np.zeros((4, 4, 4), dtype=bool)
     keep[0, 0, 0] = keep[1, 1, 0] = True
     keep[3, 3, 3] = keep[2, 2, 2] = True
-    vertices, tets = gm._voxel_mesh(np.zeros(3), 1.0, keep)
+    vertices, tets = lattice.voxel_mesh(np.zeros(3), 1.0, keep)
     surface = gm.validate(vertices, tets).surface_trimesh()
     assert surface.is_watertight
     edges = np.sort(surface.edges, axis=1)

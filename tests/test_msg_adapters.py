@@ -8,13 +8,12 @@ deserialized with rclpy and compared field by field.
 import subprocess
 import sys
 
-import numpy as np
-import pytest
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from hypothesis import given, HealthCheck, settings, strategies as st
 from hypothesis.extra import numpy as hnp
+import numpy as np
+import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2, PointField
 from shape_msgs.msg import Mesh, MeshTriangle

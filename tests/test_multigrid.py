@@ -5,12 +5,13 @@ import pytest
 import scipy.sparse.linalg as spsl
 import warp as wp
 
-from gfem_sim import Control, Material, State, SolverError, build_model, mesh
-from gfem_sim import assembly
-from gfem_sim.hierarchy import build_hierarchy, parse_grid
-from gfem_sim.linear_solvers import bsr_to_scipy
-from gfem_sim.multigrid import GalerkinMultigrid, MultigridOptions, _bsr_to_dense
-from gfem_sim.solver import SolverGalerkinMG
+from gfem_sim import build_model, Control, Material, SolverError, State
+from gfem_sim.fem import assembly
+from gfem_sim.linalg.hierarchy import build_hierarchy, parse_grid
+from gfem_sim.linalg.linear_solvers import bsr_to_scipy
+from gfem_sim.linalg.multigrid import _bsr_to_dense, GalerkinMultigrid, MultigridOptions
+import gfem_sim.mesh as mesh
+from gfem_sim.solvers.multigrid import SolverGalerkinMG
 
 
 def _system(model, dt=0.01, seed=0):
@@ -135,7 +136,7 @@ def test_coarse_matrices_are_ready_for_a_cuda_graph_capture(sphere_model):
     """Every coarse operator's row tasks exist once the solver is built: a CUDA graph capture of
     the step cannot read a matrix pattern back to the host (on cuda, the first captured step
     failed with CUDA error 906 while these were computed lazily)."""
-    from gfem_sim import linalg
+    from gfem_sim.linalg import sparse as linalg
 
     solver = SolverGalerkinMG(sphere_model, grid="3/12/all")
     assert len(solver.linear.levels) == 2  # a handle rebuild builds a new GalerkinMultigrid the same way

@@ -6,26 +6,27 @@ import errno
 import io
 import json
 import os
+from pathlib import Path
 import signal
 import subprocess
 import sys
 import textwrap
 import threading
 import time
-from pathlib import Path
 
-import numpy as np
-import pytest
-import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
+import numpy as np
+import pytest
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
+import yaml
 
+import gfem_ros.recording as recording
+from gfem_ros.recording import metadata, reader, writer
+from gfem_ros.recording import McapRecorder, message_definition, read_messages, RecordingError, summary
 import msg_adapters as adapt
-from gfem_ros import recording
-from gfem_ros.recording import McapRecorder, RecordingError, message_definition, read_messages, summary
 
 POSE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 MESH_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -198,13 +199,13 @@ def test_definition_text_holds_each_nested_type_once(type_name):
 def test_definitions_found_without_ament_prefix_path(monkeypatch):
     expected = message_definition("geometry_msgs/msg/WrenchStamped")
     monkeypatch.delenv("AMENT_PREFIX_PATH", raising=False)
-    for cached in (recording._msg_text, recording.message_definition, recording.type_hash):
+    for cached in (metadata._msg_text, metadata.message_definition, metadata.type_hash):
         cached.cache_clear()
     try:
         assert message_definition("geometry_msgs/msg/WrenchStamped") == expected  # from sys.prefix/share
         assert recording.type_hash("geometry_msgs/msg/WrenchStamped").startswith("RIHS01_")
     finally:
-        for cached in (recording._msg_text, recording.message_definition, recording.type_hash):
+        for cached in (metadata._msg_text, metadata.message_definition, metadata.type_hash):
             cached.cache_clear()
 
 
@@ -243,7 +244,7 @@ def test_summary_of_a_finished_file_comes_from_its_summary_section(tmp_path, mon
     path = tmp_path / "s.mcap"
     _write_session(path)
     expected = summary(path)
-    monkeypatch.setattr(recording, "_scan", lambda *a: pytest.fail("read the whole file"))
+    monkeypatch.setattr(reader, "_scan", lambda *a: pytest.fail("read the whole file"))
     assert summary(path) == expected
 
 
@@ -454,7 +455,7 @@ class _FullAfter(io.RawIOBase):
 
 
 def test_full_disk_raises_recording_error_naming_the_path(tmp_path, monkeypatch):
-    monkeypatch.setattr(recording, "_open_output", lambda path: io.BufferedWriter(_FullAfter(20_000), 4096))
+    monkeypatch.setattr(writer, "_open_output", lambda path: io.BufferedWriter(_FullAfter(20_000), 4096))
     path = tmp_path / "full.mcap"
     rec = McapRecorder(path, chunk_size=4096)
     rec.add_topic("tool/contact_wrench", "geometry_msgs/msg/WrenchStamped", 10)
@@ -470,7 +471,7 @@ def test_full_disk_raises_recording_error_naming_the_path(tmp_path, monkeypatch)
 
 
 def test_full_disk_while_idle_is_raised_by_close(tmp_path, monkeypatch):
-    monkeypatch.setattr(recording, "_open_output", lambda path: io.BufferedWriter(_FullAfter(6000), 1024))
+    monkeypatch.setattr(writer, "_open_output", lambda path: io.BufferedWriter(_FullAfter(6000), 1024))
     rec = McapRecorder(tmp_path / "idle_full.mcap", chunk_seconds=0.05)
     rec.add_topic("tool/contact_wrench", "geometry_msgs/msg/WrenchStamped", 10)
     for i in range(200):

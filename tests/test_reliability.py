@@ -10,10 +10,10 @@ import time
 
 import numpy as np
 import pytest
-
-import msg_adapters as adapt
-from gfem_ros.input_checks import PoseGate, check_cut_line
 from test_node import Device, start_node, wait_for
+
+from gfem_ros.input_checks import check_cut_line, PoseGate
+import msg_adapters as adapt
 
 BOUNDS = (np.array([-0.05, -0.05, -0.1]), np.array([0.05, 0.05, 0.0]))
 Q = [0.0, 0.0, 0.0, 1.0]
@@ -203,11 +203,12 @@ class FillingDisk:
 @pytest.mark.parametrize("budget", [0, 200_000], ids=["full-at-start", "fills-up"])
 def test_a_full_disk_stops_the_recording_not_the_node(ros, tmp_path, monkeypatch, budget):
     import gfem_ros.recording as recording
+    from gfem_ros.recording import writer
 
     if budget == 0:  # the kernel's own full device
-        monkeypatch.setattr(recording, "_open_output", lambda path: open("/dev/full", "wb"))
+        monkeypatch.setattr(writer, "_open_output", lambda path: open("/dev/full", "wb"))
     else:
-        monkeypatch.setattr(recording, "_open_output", lambda path: FillingDisk(path, budget))
+        monkeypatch.setattr(writer, "_open_output", lambda path: FillingDisk(path, budget))
     node, spinner = start_node(ros, record=str(tmp_path / "session.mcap"))
     dev = Device(ros, depth=0.001)
     try:

@@ -5,8 +5,9 @@ import textwrap
 import numpy as np
 import pytest
 
-from gfem_sim import MaterialError, Material, SceneError
-from gfem_sim.scene import BUILTIN_SCENES, load_scene, select_nodes
+from gfem_sim import Material, MaterialError, SceneError
+from gfem_sim.scene import BUILTIN_SCENES, select_nodes
+from gfem_sim.scene.scene import load_scene
 
 
 @pytest.mark.parametrize("name", ["cantilever", "hanging_sphere", "block"])
@@ -84,7 +85,7 @@ def test_bad_files(tmp_path):
 
 
 def test_mesh_file_scene(tmp_path):
-    from gfem_sim import mesh
+    import gfem_sim.mesh as mesh
 
     mesh.box((0.1, 0.1, 0.1), (3, 3, 3)).save(tmp_path / "cube.msh")
     text = BASE.replace("{type: box, size: [0.1, 0.1, 0.1]}", "{type: file, path: cube.msh}")

@@ -9,23 +9,23 @@ from __future__ import annotations
 import copy
 import math
 import os
+from pathlib import Path
 import re
 import textwrap
 import time
-from pathlib import Path
 
+from hypothesis import given, HealthCheck, settings, strategies as st
 import meshio
 import numpy as np
 import pytest
 import trimesh
 import yaml
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
-from gfem_sim import mesh as gm
-from gfem_sim import scene as scene_module
 from gfem_sim.errors import GfemError, MaterialError, SceneError
-from gfem_sim.scene import BUILTIN_SCENES, MAX_SCENE_BYTES, load_scene
+import gfem_sim.mesh as gm
+from gfem_sim.scene import BUILTIN_SCENES, DATA_PATH_ENV, MAX_SCENE_BYTES, safe_yaml
+from gfem_sim.scene import scene as scene_module
+from gfem_sim.scene.scene import load_scene
 
 RES = 200  # target tet count for every fuzzed load: building the mesh is the cost
 FUZZ = settings(deadline=None, max_examples=150, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
@@ -33,7 +33,7 @@ FUZZ = settings(deadline=None, max_examples=150, suppress_health_check=[HealthCh
 
 @pytest.fixture(autouse=True)
 def _no_data_path(monkeypatch):
-    monkeypatch.delenv(scene_module.DATA_PATH_ENV, raising=False)
+    monkeypatch.delenv(DATA_PATH_ENV, raising=False)
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +62,7 @@ def _load_or_gfem_error(path: Path, resolution=RES):
 
 
 def _builtin_dict(name: str) -> dict:
-    return scene_module._read_yaml(name)[0]
+    return safe_yaml.read_yaml(name)[0]
 
 
 BUILTIN_DICTS = {name: _builtin_dict(name) for name in BUILTIN_SCENES}
@@ -387,8 +387,8 @@ def test_unreadable_mesh_file(tmp_path):
 
 
 def test_loader_is_a_safe_loader():
-    assert issubclass(scene_module._SceneLoader, yaml.SafeLoader)
-    assert not issubclass(scene_module._SceneLoader, (yaml.FullLoader, yaml.UnsafeLoader))
+    assert issubclass(safe_yaml._SceneLoader, yaml.SafeLoader)
+    assert not issubclass(safe_yaml._SceneLoader, (yaml.FullLoader, yaml.UnsafeLoader))
 
 
 @pytest.mark.parametrize("tag", ["!!python/object/apply:os.system ['touch {marker}']",

@@ -2,13 +2,13 @@
 (`tool_mode` parameter) and the `~/save` service, on the clay `ball` scene."""
 
 import json
-import time
 from pathlib import Path
+import time
 
 import numpy as np
+from test_node import Spinner, start_node, wait_for
 
 import msg_adapters as adapt
-from test_node import Spinner, start_node, wait_for
 
 BALL = {"scene": "ball", "resolution": "2000", "rate_hz": 50.0, "marker_hz": 0.0, "mesh_publish_hz": 5.0}
 
@@ -151,8 +151,8 @@ def test_save_service_writes_meshes_that_load_back(ros, tmp_path):
 def test_a_session_with_anchors_and_the_brush_replays_exactly(ros, tmp_path):
     from rclpy.parameter import Parameter
 
-    from gfem_ros.recording import read_messages
-    from gfem_ros.session import STEP_ATTACH, replay
+    from gfem_ros.recording.reader import read_messages
+    from gfem_ros.recording.session import STEP_ATTACH, replay
 
     path = tmp_path / "sculpt.mcap"
     gfem, spinner = start_node(ros, record=str(path), **BALL)

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 import warp as wp
 
-from gfem_sim.cli import run_scene
-from gfem_sim.plasticity import return_map
-from gfem_sim.scene import load_scene
-from gfem_sim.simulation import Simulation, device_tool
+from gfem_app.cli import run_scene
+from gfem_sim.fem.plasticity import return_map
+from gfem_sim.scene.scene import load_scene
+from gfem_sim.simulation import device_tool, Simulation
 
 REST = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])  # Dm = I
 
@@ -105,7 +105,7 @@ def test_dent_stays_grows_past_yield_and_keeps_the_volume():
 
 def test_gfem_run_reports_the_dent():
     # The check, as a user types it (fewer steps: the press-hold-withdraw schedule scales).
-    out = subprocess.run([sys.executable, "-m", "gfem_sim.cli", "run", "ball", "--tool", "sphere", "--indent", "0.002",
+    out = subprocess.run([sys.executable, "-m", "gfem_app.cli", "run", "ball", "--tool", "sphere", "--indent", "0.002",
                           "--material", "ductile", "--steps", "60", "--device", "cpu", "--json"],
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
@@ -196,7 +196,7 @@ def test_brush_drags_the_surface_and_the_clay_keeps_it(device):
         sim.step()
     # Clay: a permanent bump where it was pulled, over half the pull (measured 3.2 of 4 mm).
     assert sim.positions()[:, 2].max() - top > 0.5 * 0.004
-    assert sim.model.plasticity.plastic_strain().max() > 0.0
+    assert sim.state.plastic_strain().max() > 0.0
 
 
 def test_contact_mode_does_not_drag(device):
@@ -217,7 +217,7 @@ def test_ductile_fracture_breaks_edges_past_the_plastic_limit(device):
         sim.set_tool_pose([0.0, 0.0, top + sim.tool.radius - 0.004 * min(1.0, (k + 1) / 20)], q)
         report = sim.step()
         assert report.finite
-    alpha = sim.model.plasticity.plastic_strain()
+    alpha = sim.state.plastic_strain()
     broken = alpha >= 0.2
     damage = sim.state.damage.numpy()
     assert broken.any() and report.damaged_edges > 0
@@ -226,7 +226,7 @@ def test_ductile_fracture_breaks_edges_past_the_plastic_limit(device):
 
 
 def test_export_writes_a_watertight_surface_that_loads_back_as_a_rest_shape(device, tmp_path):
-    from gfem_sim.scene import load_scene as load
+    from gfem_sim.scene.scene import load_scene as load
 
     sim = _sim("ball", device, resolution="5k")
     top = sim.scene.mesh.vertices[:, 2].max()
@@ -252,7 +252,7 @@ def test_export_writes_a_watertight_surface_that_loads_back_as_a_rest_shape(devi
     import meshio
 
     cells = meshio.read(out["tet_mesh"]).cell_data
-    assert np.allclose(cells["plastic_strain"][0], sim.model.plasticity.plastic_strain())
+    assert np.allclose(cells["plastic_strain"][0], sim.state.plastic_strain())
 
 
 def test_ductile_ball_is_stable_at_the_node_rate(device):
@@ -266,4 +266,4 @@ def test_ductile_ball_is_stable_at_the_node_rate(device):
         sim.set_tool_pose([0.0, 0.0, top + sim.tool.radius - depth], q)
         report = sim.step()
         assert report.finite and not report.rolled_back, k
-    assert sim.rollbacks == 0 and sim.model.plasticity.plastic_strain().max() > 0.0
+    assert sim.rollbacks == 0 and sim.state.plastic_strain().max() > 0.0

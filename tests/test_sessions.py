@@ -1,17 +1,17 @@
 """Sessions end to end: the node records what it publishes, a killed node leaves a readable file,
 the shipped bags replay to what they recorded, Rerun gets every frame, and a bag drives a node."""
 
+from pathlib import Path
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
-
-from gfem_ros.recording import read_messages, summary
 from test_node import SCENE, Device, start_node, wait_for
+
+from gfem_ros.recording.reader import read_messages, summary
 
 BAGS = sorted(Path(__file__).resolve().parents[1].joinpath("bags").glob("*.mcap"))
 
@@ -80,7 +80,7 @@ def test_a_stopped_node_leaves_a_readable_session(ros_env, tmp_path, sig):
 
 @pytest.mark.parametrize("bag", BAGS, ids=[b.stem for b in BAGS])
 def test_shipped_bag_replays_to_its_recording(bag):
-    from gfem_ros.session import replay
+    from gfem_ros.recording.session import replay
 
     result = replay(bag, progress=False)
     assert result["steps"] > 20 and result["surface_frames"] > 20
@@ -102,7 +102,7 @@ def test_shipped_bags_hold_their_motions():
 
 
 def test_shipped_bag_in_rerun_has_mesh_tool_and_wrench_for_every_frame(tmp_path):
-    from gfem_ros.viewer import to_rerun
+    from gfem_app.view import to_rerun
     from test_viewer import read_rrd
 
     bag = next(b for b in BAGS if b.stem == "palpate")
@@ -125,7 +125,7 @@ def test_a_bag_drives_a_live_node(ros, ros_env):
     node, spinner = start_node(ros, mesh_publish_hz=0.0, marker_hz=0.0)
     try:
         bag = next(b for b in BAGS if b.stem == "cut")
-        player = subprocess.run([sys.executable, "-m", "gfem_sim.cli", "play", str(bag), "--rate", "2.0"],
+        player = subprocess.run([sys.executable, "-m", "gfem_app.cli", "play", str(bag), "--rate", "2.0"],
                                 env=ros_env, capture_output=True, text=True, timeout=120)
         assert player.returncode == 0, player.stderr
         wait_for(lambda: node.stats["cuts_received"] >= 1, 10, "the bag's cut line")
@@ -139,9 +139,9 @@ def test_a_bag_drives_a_live_node(ros, ros_env):
 
 def test_gfem_run_record_is_viewable_and_replays(tmp_path):
     """`gfem run --record`: the headless run as a session; replay re-runs it and compares."""
-    from gfem_ros.session import replay
-    from gfem_ros.viewer import to_rerun
-    from gfem_sim.cli import run_scene
+    from gfem_ros.recording.session import replay
+    from gfem_app.view import to_rerun
+    from gfem_app.cli import run_scene
     from test_viewer import read_rrd
 
     path = tmp_path / "run.mcap"

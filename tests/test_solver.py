@@ -4,10 +4,11 @@ import numpy as np
 import pytest
 import warp as wp
 
-from gfem_sim import Control, Material, State, SolverDirect, SolverError, SolverGalerkinMG, SolverPCG, build_model, mesh
-from gfem_sim.linear_solvers import bsr_to_scipy
-from gfem_sim.multigrid import MultigridOptions
-from gfem_sim.solver import SolverImplicit
+from gfem_sim import build_model, Control, Material, SolverDirect, SolverError, SolverGalerkinMG, SolverPCG, State
+from gfem_sim.linalg.linear_solvers import bsr_to_scipy
+from gfem_sim.linalg.multigrid import MultigridOptions
+import gfem_sim.mesh as mesh
+from gfem_sim.solvers.implicit import SolverImplicit
 
 MODELS = ["corotated", "stvk", "neohookean"]
 
@@ -172,7 +173,7 @@ def test_cuda_graph_step_matches_cpu():
             a, b = b, a
         results[dev] = a.positions.numpy() - m.vertices
         if dev != "cpu":
-            assert solver.use_cuda_graph and len(solver._graphs) == 2
+            assert solver.use_cuda_graph and len(solver.graphs) == 2
     diff = np.abs(results["cpu"] - results["cuda:0"]).max() / np.abs(results["cpu"]).max()
     assert diff < 1e-9
 

@@ -3,15 +3,15 @@ stress case the committed map (docs/results/stability_cpu.json) shows it passing
 failure criterion must be able to fail."""
 
 import json
+from pathlib import Path
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from gfem_sim import bench_stability as stability
-from gfem_sim.scene import solver_from_config
+from gfem_app.bench import stability
+from gfem_sim.scene.solver_options import solver_from_config
 
 MAP = Path(__file__).resolve().parent.parent / "docs" / "results" / "stability_cpu.json"
 
@@ -100,7 +100,7 @@ def test_inverted_tets_counts_only_intact_tets():
 
 def test_the_command_line_writes_json_csv_and_png(tmp_path):
     out = subprocess.run(
-        [sys.executable, "-m", "gfem_sim.cli", "bench", "stability", "--device", "cpu", "--methods", "explicit",
+        [sys.executable, "-m", "gfem_app.cli", "bench", "stability", "--device", "cpu", "--methods", "explicit",
          "--cases", "stiff", "--json", "--csv", str(tmp_path / "m.csv"), "--png", str(tmp_path / "m.png"),
          "--markdown", str(tmp_path / "m.md")],
         capture_output=True, text=True, timeout=600)

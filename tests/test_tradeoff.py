@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from gfem_sim import bench_tradeoff as tradeoff
+from gfem_app.bench import tradeoff
 
 RESOLUTION, STEPS = 700, 8
 CONFIGS = ("direct", "mg", "mg_cycles4_newton3", "jacobi20")
@@ -119,7 +119,7 @@ def test_block_indentation_force_grows_with_depth_as_hertz(device):
 
 
 def _vbd_or_skip():
-    from gfem_sim.peers.newton_vbd import unavailable_reason
+    from gfem_app.bench.peers.newton_vbd import unavailable_reason
 
     reason = unavailable_reason()
     if reason:

@@ -1,24 +1,24 @@
-"""gfem_ros.viewer with the real rerun-sdk 0.41: a recorded session to .rrd (read back with
+"""gfem_app.view with the real rerun-sdk 0.41: a recorded session to .rrd (read back with
 rerun.chunk.RrdReader), the external importer protocol, and the rerun CLI calling the importer."""
 
 import os
+from pathlib import Path
 import shutil
 import socket
 import subprocess
 import sys
-from pathlib import Path
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 import pyarrow as pa
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.qos import QoSProfile
 from rclpy.serialization import serialize_message
 from rerun.chunk import RrdReader
 
+from gfem_app.view import TIMELINE, rerun_loader_main, to_rerun
+from gfem_ros.recording.writer import McapRecorder
 import msg_adapters as adapt
-from gfem_ros.recording import McapRecorder
-from gfem_ros.viewer import TIMELINE, rerun_loader_main, to_rerun
 
 T0 = 1_700_000_000_000_000_000
 FRAME_NS, FRAMES = 100_000_000, 10  # 10 surface frames at 10 Hz
@@ -61,7 +61,7 @@ def write_session(path, layout="file", topics=TOPICS, parameters=None):
     V, F = _surface()
     names = {t for t, _ in topics}
     with McapRecorder(path, layout=layout, chunk_size=16 * 1024) as rec:
-        if parameters:  # as gfem_ros.session records the node's parameters
+        if parameters:  # as gfem_ros.recording.session records the node's parameters
             rec.add_metadata("gfem", {k: repr(v) for k, v in parameters.items()})
         for topic, type_name in topics:
             rec.add_topic(topic, type_name, QoSProfile(depth=1))
@@ -169,7 +169,7 @@ def _env():
                 PYTHONPATH=str(ROOT), RERUN_STRICT="0")
 
 
-LOADER = "import sys; from gfem_ros.viewer import rerun_loader_main; sys.exit(rerun_loader_main())"
+LOADER = "import sys; from gfem_app.view import rerun_loader_main; sys.exit(rerun_loader_main())"
 
 
 def _run_loader(*args):

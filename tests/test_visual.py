@@ -8,12 +8,12 @@ import pytest
 import scipy.sparse
 import scipy.sparse.csgraph
 import scipy.spatial
-import trimesh
 from scipy.spatial.transform import Rotation
+import trimesh
 
-from gfem_sim import mesh as gm
-from gfem_sim import visual as gv
+from gfem_sim import export as gfem_export, visual as gv
 from gfem_sim.errors import MeshError
+import gfem_sim.mesh as gm
 
 PLANE_X = 0.47  # on no lattice plane of the meshes below
 
@@ -430,27 +430,27 @@ def test_export_round_trip(cube, tmp_path):
     expected = surface.vertices(moved)
     for suffix in (".obj", ".ply"):
         path = tmp_path / f"surface{suffix}"
-        gv.export_surface(path, surface, moved)
+        gfem_export.export_surface(path, surface, moved)
         loaded = trimesh.load(path, process=False, force="mesh")
         assert len(loaded.vertices) == surface.vertex_count
         assert len(loaded.faces) == len(surface.triangles)
         np.testing.assert_allclose(np.asarray(loaded.vertices), expected, atol=1e-6)
-    gv.export_surface(tmp_path / "surface.stl", surface, moved)
+    gfem_export.export_surface(tmp_path / "surface.stl", surface, moved)
     assert len(trimesh.load(tmp_path / "surface.stl", force="mesh").faces) == len(surface.triangles)
     with pytest.raises(MeshError, match="surface format"):
-        gv.export_surface(tmp_path / "surface.xyz", surface, moved)
+        gfem_export.export_surface(tmp_path / "surface.xyz", surface, moved)
 
-    gv.export_tet_mesh(tmp_path / "body.vtu", cube, moved, damaged)
+    gfem_export.export_tet_mesh(tmp_path / "body.vtu", cube, moved, damaged)
     loaded = meshio.read(tmp_path / "body.vtu")
     np.testing.assert_allclose(loaded.points, moved, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(loaded.cells_dict["tetra"], cube.tets)
     counts = loaded.cell_data["damaged_edges"][0]
     np.testing.assert_array_equal(counts, damaged[cube.tet_edges].sum(axis=1))
     np.testing.assert_allclose(loaded.point_data["displacement"], moved - cube.vertices, atol=1e-12)
-    gv.export_tet_mesh(tmp_path / "intact.vtu", cube, cube.vertices)
+    gfem_export.export_tet_mesh(tmp_path / "intact.vtu", cube, cube.vertices)
     assert (meshio.read(tmp_path / "intact.vtu").cell_data["damaged_edges"][0] == 0).all()
     with pytest.raises(MeshError, match="positions"):
-        gv.export_tet_mesh(tmp_path / "bad.vtu", cube, moved[:-1])
+        gfem_export.export_tet_mesh(tmp_path / "bad.vtu", cube, moved[:-1])
 
 
 # ------------------------------------------------------------------------------ speed

@@ -1,0 +1,71 @@
+"""`gfem play SESSION.mcap`: publish a recorded session's input topics with their original timing,
+so a bag stands in for the device (a live gfem_node then simulates it afresh).
+
+Messages go out as the recorded CDR bytes (no decode, no re-encode), on the recorded topic names
+with the recorded QoS reliability (best effort for the pose stream, as a device's driver).
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import time
+
+import rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from gfem_ros.recording.reader import read_messages, summary
+
+log = logging.getLogger("gfem")
+
+INPUT_TOPICS = ("tool/measured_cp", "cut_line")
+
+
+def message_class(type_name: str):
+    """The rclpy class of "pkg/msg/Type" (rosidl_runtime_py's get_message is not in the wheels)."""
+    pkg, kind, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+def _is_input(topic: str) -> bool:
+    return any(topic == t or topic.endswith("/" + t) for t in INPUT_TOPICS)
+
+
+def play(path, rate: float = 1.0, topics=None, progress: bool = True) -> dict:
+    """Publish the input topics of `path` (or `topics`) at `rate` times the original speed."""
+    if not rate > 0.0:
+        raise ValueError(f"rate is {rate}; it must be > 0")
+    wanted = (lambda t: t in topics) if topics else _is_input
+    info = summary(path)
+    rclpy.init()
+    node = rclpy.create_node("gfem_player")
+    publishers, sent = {}, 0
+    for topic, meta in info["topics"].items():  # all up front, so discovery happens before playing
+        if wanted(topic):
+            reliability = ReliabilityPolicy.BEST_EFFORT if topic.endswith("measured_cp") else ReliabilityPolicy.RELIABLE
+            publishers[topic] = node.create_publisher(message_class(meta["type"]), topic, QoSProfile(depth=100, reliability=reliability))
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and not all(p.get_subscription_count() for p in publishers.values()):
+        time.sleep(0.05)  # a subscriber that shows up later still gets the rest of the session
+    time.sleep(0.2)
+    try:
+        start_wall, start_log, log_ns, last_report = None, None, None, time.monotonic()
+        for topic, type_name, log_ns, data in read_messages(path):
+            if not wanted(topic):
+                continue
+            if start_wall is None:
+                start_wall, start_log = time.monotonic(), log_ns
+            delay = start_wall + (log_ns - start_log) * 1e-9 / rate - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            publishers[topic].publish(data)
+            sent += 1
+            if progress and time.monotonic() - last_report > 2.0:
+                log.info("play: %d messages, %.1f s of the session", sent, (log_ns - start_log) * 1e-9)
+                last_report = time.monotonic()
+        late = (time.monotonic() - start_wall) - (log_ns - start_log) * 1e-9 / rate if start_wall is not None else 0.0
+        return {"session": str(path), "messages": sent, "topics": sorted(publishers), "late_s": late,
+                "session_messages": info["message_count"]}
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()

@@ -1,0 +1,239 @@
+"""Sessions: what the node records, how a recording is replayed, and how a bag stands in for a device.
+
+A session MCAP (`gfem_ros.recording`, as `ros2 bag record` writes it) holds the node's topics as
+they went over the wire (inputs at arrival, outputs at publication) plus three step topics that
+make a replay deterministic, because which pose a step used depends on thread timing:
+
+    /gfem/step/tool_pose  PoseStamped     the pose step k used (scene frame), stamp = its end time
+    /gfem/step/wrench     WrenchStamped   the step's contact force on the tool (world frame)
+    /gfem/step/cut        PolygonStamped  a cut applied at the start of that step
+    /gfem/step/attach     std_msgs/String an anchor or tool-mode request applied at the start of
+                                          that step (JSON: {"op": "pin", "id", "center", "radius"},
+                                          {"op": "release", "id"}, {"op": "mode", "mode"})
+
+and a metadata record "gfem" with the node's parameters (scene, resolution, rate, solver, ...).
+`replay` rebuilds that simulation, feeds it the step poses and cuts, and compares its wrench and
+surface with the recorded ones.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import logging
+import time
+
+from geometry_msgs.msg import PolygonStamped, PoseStamped, WrenchStamped
+import numpy as np
+from rclpy.qos import QoSProfile
+from rclpy.serialization import deserialize_message, serialize_message
+from std_msgs.msg import String
+
+from gfem_ros import parameters
+from gfem_ros.recording.reader import read_messages, read_metadata, summary
+from gfem_ros.recording.writer import McapRecorder, RecordingError
+from gfem_ros.topics import MESH_QOS
+import gfem_sim
+from gfem_sim.commands import Pin, Release
+from gfem_sim.visual import build_visual_surface
+import msg_adapters as adapt
+
+log = logging.getLogger("gfem")
+
+STEP_POSE = "/gfem/step/tool_pose"
+STEP_WRENCH = "/gfem/step/wrench"
+STEP_CUT = "/gfem/step/cut"
+STEP_ATTACH = "/gfem/step/attach"
+METADATA = "gfem"
+RUN_METADATA = "gfem_run"
+
+
+def _ns(t: float) -> int:
+    return int(round(t * 1e9))
+
+
+class SessionRecorder:
+    """The node's side: topics registered once, then raw bytes or messages written as they pass."""
+
+    def __init__(self, path, parameters: dict, layout: str = "file"):
+        self.mcap = McapRecorder(path, layout=layout)
+        self.path = str(path)
+        self.mcap.add_metadata(METADATA, {k: repr(v) for k, v in parameters.items()})
+        self._default_qos = QoSProfile(depth=10)
+        for topic, type_name in ((STEP_POSE, "geometry_msgs/msg/PoseStamped"), (STEP_WRENCH, "geometry_msgs/msg/WrenchStamped"),
+                                 (STEP_CUT, "geometry_msgs/msg/PolygonStamped"), (STEP_ATTACH, "std_msgs/msg/String")):
+            self.mcap.add_topic(topic, type_name, self._default_qos)
+        self.error = None
+
+    def add_topic(self, topic: str, type_name: str, qos) -> None:
+        self.mcap.add_topic(topic, type_name, qos)
+
+    def write(self, topic: str, data, now_ns: int | None = None) -> None:
+        """Record bytes (or a message object, serialized here) on `topic` at `now_ns` (wall clock)."""
+        if self.error is not None:
+            return
+        if not isinstance(data, (bytes, bytearray)):
+            data = serialize_message(data)
+
+        try:
+            self.mcap.write(topic, bytes(data), time.time_ns() if now_ns is None else now_ns)
+        except RecordingError as e:  # e.g. disk full: stop recording, not the node
+            self.error = str(e)
+
+    def write_step(self, sim, report) -> None:
+        """The step records of one `Simulation.step` (see the module docstring)."""
+        stamp = report.time
+        now = time.time_ns()
+        for cut in report.cuts:
+            self.write(STEP_CUT, adapt.polygon_stamped_msg(cut.polyline, stamp, "world"), now)
+        for command in report.commands:
+            self.write(STEP_ATTACH, _attach_msg(command), now)
+        self.write(STEP_POSE, adapt.pose_stamped_msg(report.tool_position, report.tool_orientation, stamp, "world"), now)
+        force, torque = sim.local_model.force, sim.local_model.torque
+        self.write(STEP_WRENCH, adapt.wrench_stamped_msg(force, torque, stamp, "world"), now)
+
+    @property
+    def dropped(self) -> int:
+        """Messages refused over the writer's queue limit."""
+        return self.mcap.dropped
+
+    @property
+    def queued_bytes(self) -> int:
+        return self.mcap.queued_bytes
+
+    def close(self) -> None:
+        self.mcap.close()
+
+
+class RunRecorder:
+    """`gfem run --record`: a headless run as a session. Log time = start time + simulation time;
+    the surface every step, the first tool's pose and force (world frame) on the step topics,
+    and a metadata record "gfem_run" with the run's arguments (for `replay`)."""
+
+    def __init__(self, path, run_args: dict, scene, model):
+        self.mcap = McapRecorder(path)
+        self.mcap.add_metadata(RUN_METADATA, {k: repr(v) for k, v in run_args.items()})
+        self.mcap.add_topic("/surface_mesh", "shape_msgs/msg/Mesh", MESH_QOS)
+        for topic, type_name in (("/surface_points", "sensor_msgs/msg/PointCloud2"), (STEP_POSE, "geometry_msgs/msg/PoseStamped"),
+                                 (STEP_WRENCH, "geometry_msgs/msg/WrenchStamped")):
+            self.mcap.add_topic(topic, type_name, QoSProfile(depth=10))
+        self.mesh = scene.mesh
+        self.visual = build_visual_surface(scene.mesh)
+        self._damaged = 0
+        self.t0 = time.time_ns()
+        self.mcap.write("/surface_mesh", adapt.mesh_cdr(self.visual.vertices(scene.mesh.vertices), self.visual.triangles), self.t0)
+
+    def write_step(self, sim, state, control, t: float) -> None:
+        now = self.t0 + _ns(t)
+        damage = state.damage.numpy()
+        positions = state.positions.numpy()
+        if np.count_nonzero(damage) != self._damaged:
+            self._damaged = int(np.count_nonzero(damage))
+            self.visual = build_visual_surface(self.mesh, damage != 0, state.cut_parameter.numpy())
+            self.mcap.write("/surface_mesh", adapt.mesh_cdr(self.visual.vertices(positions), self.visual.triangles), now)
+        self.mcap.write("/surface_points", adapt.pointcloud2_cdr(self.visual.vertices(positions), t, "world"), now)
+        if control.tool_count:
+            tool = control.tools[0]
+            force, torque, _ = sim.contact_wrench(state, control)
+            self.mcap.write(STEP_POSE, _cdr(adapt.pose_stamped_msg(tool.position, tool.orientation, t, "world")), now)
+            self.mcap.write(STEP_WRENCH, _cdr(adapt.wrench_stamped_msg(force[0], torque[0], t, "world")), now)
+
+    def close(self) -> None:
+        self.mcap.close()
+
+
+def _attach_msg(command):
+    """An anchor/mode request (gfem_sim.commands) as a std_msgs/String holding JSON."""
+    if isinstance(command, Pin):
+        data = {"op": "pin", "id": command.anchor_id, "center": [float(v) for v in command.center], "radius": command.radius}
+    elif isinstance(command, Release):
+        data = {"op": "release", "id": command.anchor_id}
+    else:
+        data = {"op": "mode", "mode": command.mode}
+    return String(data=json.dumps(data))
+
+
+def _apply_attach(sim, text: str) -> None:
+    """Queue a recorded anchor/mode request (see `_attach_msg`) on `sim`."""
+    op = json.loads(text)
+    if op["op"] == "pin":
+        sim.pin(op["id"], op["center"], op["radius"])
+    elif op["op"] == "release":
+        sim.release(op["id"])
+    else:
+        sim.set_tool_mode(op["mode"])
+
+
+def _cdr(msg) -> bytes:
+    return serialize_message(msg)
+
+
+def run_arguments(path) -> dict | None:
+    """The `gfem run` arguments a headless run session was recorded with (None: a node session)."""
+    run = read_metadata(path).get(RUN_METADATA)
+    return None if run is None else {k: ast.literal_eval(v) for k, v in run.items()}
+
+
+def session_parameters(path) -> dict:
+    """The node parameters a session was recorded with."""
+    raw = read_metadata(path).get(METADATA)
+    if raw is None:
+        raise ValueError(f"{path}: no '{METADATA}' metadata record: not a gfem session")
+    return {k: ast.literal_eval(v) for k, v in raw.items()}
+
+
+def replay(path, device: str = "cpu", progress: bool = True) -> dict:
+    """Re-run a recorded session from its step inputs and compare with what was recorded.
+
+    Returns the max deviation of the step wrench [N] (absolute and relative to the largest
+    recorded force), of the surface vertices [m] (every recorded `surface_points` frame, matched to
+    the step that preceded it in the file) and whether each recorded topology was reproduced.
+    """
+    if run_arguments(path) is not None:
+        raise ValueError(f"{path}: a `gfem run` session: replay it with gfem_app.replay (it re-runs the run)")
+    dev = gfem_sim.init(device)
+    sim = parameters.simulation(session_parameters(path), dev)
+    total = summary(path)["message_count"]
+    wrench_dev, force_max, vertex_dev, frames, steps, topologies, topology_ok = 0.0, 0.0, 0.0, 0, 0, 0, True
+    pending_cuts, pending_attach = [], []
+    last_report = time.monotonic()
+    for i, (topic, _, _, data) in enumerate(read_messages(path)):
+        if topic == STEP_CUT:
+            pending_cuts.append(adapt.polyline_from_msg(deserialize_message(data, PolygonStamped))[0])
+        elif topic == STEP_ATTACH:
+            pending_attach.append(deserialize_message(data, String).data)
+        elif topic == STEP_POSE:
+            position, quaternion, _, _ = adapt.pose_from_msg(deserialize_message(data, PoseStamped))
+            for polyline in pending_cuts:
+                sim.cut(polyline)
+            for text in pending_attach:
+                _apply_attach(sim, text)
+            pending_cuts, pending_attach = [], []
+            sim.set_tool_pose(position, quaternion)
+            sim.step()
+            steps += 1
+        elif topic == STEP_WRENCH:
+            force, _, _, _ = adapt.wrench_from_msg(deserialize_message(data, WrenchStamped))
+            wrench_dev = max(wrench_dev, float(np.linalg.norm(sim.local_model.force - force)))
+            force_max = max(force_max, float(np.linalg.norm(force)))
+        elif topic.endswith("surface_points") and steps > 0:
+            recorded = adapt.pointcloud2_points(data)
+            ours = sim.surface()[0].astype(np.float32).astype(np.float64)  # as published: float32
+            if ours.shape == recorded.shape:
+                vertex_dev = max(vertex_dev, float(np.abs(ours - recorded).max()))
+                frames += 1
+            else:
+                topology_ok = False
+        elif topic.endswith("surface_mesh") and steps > 0:
+            _, F = adapt.mesh_from_cdr(data)
+            topologies += 1
+            topology_ok &= bool(np.array_equal(F, sim.visual.triangles))
+        if progress and time.monotonic() - last_report > 2.0:
+            log.info("replay: %d/%d messages, %d steps", i + 1, total, steps)
+            last_report = time.monotonic()
+    return {
+        "session": str(path), "device": str(dev), "steps": steps, "surface_frames": frames, "topologies": topologies,
+        "wrench_max_deviation_n": wrench_dev, "wrench_max_n": force_max,
+        "wrench_max_relative_deviation": wrench_dev / force_max if force_max > 0 else 0.0,
+        "surface_max_deviation_m": vertex_dev, "topology_reproduced": topology_ok,
+    }

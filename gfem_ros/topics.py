@@ -1,0 +1,49 @@
+"""The node's topics and services: one table of name, type and QoS (each QoS with its reason).
+
+Names are relative (remappable) except /diagnostics; the node, the recorder, the player and the
+tests read them from here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PolygonStamped, PoseStamped, WrenchStamped
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import PointCloud2
+from shape_msgs.msg import Mesh
+from visualization_msgs.msg import Marker
+
+__all__ = ["ANCHOR", "ANCHOR_QOS", "CUT_LINE", "CUT_QOS", "DIAGNOSTICS", "MESH_QOS", "POSE", "POSE_QOS", "SURFACE_MARKER",
+           "SURFACE_MESH", "SURFACE_POINTS", "Topic", "WRENCH"]
+
+# The device may publish best-effort or reliable: a best-effort reader accepts both; depth 1
+# because only the latest pose matters.
+POSE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
+# Every cut line counts (unlike poses): a deep history, so a burst is queued, not overwritten.
+CUT_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# Late joiners (RViz, a recorder) get the current topology at once.
+MESH_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Anchor requests all count (pin, move, release), like cut lines.
+ANCHOR_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+
+
+@dataclass(frozen=True)
+class Topic:
+    name: str
+    type: type
+    qos: QoSProfile | int
+    """A profile, or a history depth (reliable, volatile)."""
+    recorded: bool = True
+    """Whether a session records it (the RViz marker is not: the surface is in surface_points)."""
+
+
+POSE = Topic("tool/measured_cp", PoseStamped, POSE_QOS)
+CUT_LINE = Topic("cut_line", PolygonStamped, CUT_QOS)
+ANCHOR = Topic("anchor", Marker, ANCHOR_QOS)
+WRENCH = Topic("tool/contact_wrench", WrenchStamped, 10)
+SURFACE_MESH = Topic("surface_mesh", Mesh, MESH_QOS)
+SURFACE_POINTS = Topic("surface_points", PointCloud2, 2)
+SURFACE_MARKER = Topic("surface_marker", Marker, 2, recorded=False)
+DIAGNOSTICS = Topic("/diagnostics", DiagnosticArray, 10)

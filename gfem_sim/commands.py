@@ -1,0 +1,47 @@
+"""Requests from outside the step (a user, a device, a replay), queued and applied at the next step.
+
+Each is a small immutable record; `Simulation` queues them from any thread, applies them at the
+start of its next step, and lists what it applied in that step's `StepReport` (which is what a
+session records, so a replay applies the same requests at the same steps).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Cut", "Pin", "Release", "SetToolMode"]
+
+
+@dataclass(frozen=True)
+class Cut:
+    """A cut: `polyline` (k, 3) [m] swept `depth` [m] along the unit `direction` (3,)."""
+
+    polyline: np.ndarray
+    direction: np.ndarray
+    depth: float
+
+
+@dataclass(frozen=True)
+class Pin:
+    """Pin the free nodes within `radius` [m] of `center` [m] (3,) as anchor `anchor_id`; an
+    existing anchor of that id and radius is moved instead."""
+
+    anchor_id: int
+    center: np.ndarray
+    radius: float
+
+
+@dataclass(frozen=True)
+class Release:
+    """Release anchor `anchor_id` (None: all anchors)."""
+
+    anchor_id: int | None
+
+
+@dataclass(frozen=True)
+class SetToolMode:
+    """"contact" (the tool pushes) or "brush" (it also grabs what it touches)."""
+
+    mode: str

@@ -1,0 +1,60 @@
+"""The paper's method: backward Euler whose linear solves are the Galerkin multigrid (sec. 3.3)."""
+
+from __future__ import annotations
+
+import warp as wp
+
+from gfem_sim.linalg.hierarchy import build_hierarchy, rebuild_for_damage
+from gfem_sim.linalg.multigrid import PRESETS, GalerkinMultigrid, MultigridOptions
+from gfem_sim.linalg.sparse import count_nonzero
+from gfem_sim.solvers.implicit import SolverImplicit
+from gfem_sim.state import State
+
+__all__ = ["SolverGalerkinMG"]
+
+
+class SolverGalerkinMG(SolverImplicit):
+    """The paper's method: Galerkin multigrid linear solves (grid e.g. "50/all", "50/1000/all").
+
+    split_handles: after a step in which edges broke (stress or cuts), reassign the handles by
+        geodesic distance over intact edges and split those a crack cuts through
+        (`hierarchy.rebuild_for_damage`), so the coarse levels never glue a crack shut. The
+        samples are kept, so this is a reassignment, not a rebuild; it runs only when the
+        damage changed (a one-integer device read per step tells).
+    clustering: "geodesic" (the paper's) or "euclidean", the distances handles are sampled and
+        assigned by (`hierarchy.build_hierarchy`); euclidean is a contrast that lets one handle
+        glue together parts that are close in space but not along the body.
+    """
+
+    name = "multigrid"
+
+    def __init__(self, model, grid: str = "50/all", options: MultigridOptions | str = "paper", split_handles: bool = True,
+                 clustering: str = "geodesic", **kwargs):
+        options = PRESETS[options] if isinstance(options, str) else options
+        self.options = options
+        self.base_hierarchy = self.hierarchy = build_hierarchy(model.mesh, model.fixed_mask, model.pattern, grid, clustering)
+        self.split_handles = split_handles
+        self._damage_seen = 0
+        self._version_seen = 0
+        self._counter = wp.zeros(1, dtype=wp.int32, device=model.device)
+        self.handle_rebuilds = 0
+        super().__init__(model, GalerkinMultigrid(model, self.hierarchy, options), **kwargs)
+
+    def notify_damage(self, state: State) -> None:
+        if not self.split_handles:
+            return
+        # Without stress fracture only cuts change the damage, and they bump damage_version:
+        # then no device read is needed (it would cost a synchronisation every step).
+        if not self.model.can_break and state.damage_version == self._version_seen:
+            return
+        self._version_seen = state.damage_version
+        count = count_nonzero(state.damage, self._counter)
+        if count == self._damage_seen:
+            return
+        model = self.model
+        self.hierarchy = rebuild_for_damage(self.base_hierarchy, model.mesh, model.fixed_mask, model.pattern, state.damage.numpy() != 0)
+        self.linear = GalerkinMultigrid(model, self.hierarchy, self.options)
+        self.graphs.clear()
+        self.graphs_pending.clear()
+        self._damage_seen = count
+        self.handle_rebuilds += 1
