@@ -82,7 +82,7 @@ CONFIGS = {
 """Configuration name -> Config. `direct` is the reference every other one is measured against."""
 
 MAX_SPEED = 50.0
-"""[m/s] a node faster than this has blown up (bench_stability's threshold)."""
+"""[m/s] a node faster than this has blown up (the stability map's and Simulation's threshold)."""
 
 SCENE_METRICS = {"hanging_sphere": "volume_change", "cantilever": "tip_deflection", "block": "contact_force"}
 """Scene -> its end-of-run metric; other scenes use the volume change."""

@@ -54,8 +54,8 @@ import numpy as np
 import warp as wp
 
 from gfem_app.bench.common import add_output_arguments, compute_quietly, device_name, log, write_outputs
+from gfem_sim import trajectory
 from gfem_sim.device import init
-from gfem_sim.errors import GfemError
 from gfem_sim.fem.contact import Tool
 from gfem_sim.fem.material import Material
 from gfem_sim.kernels import prepare_kernels
@@ -65,6 +65,7 @@ from gfem_sim.model import build_model
 from gfem_sim.scene.solver_options import solver_from_config
 from gfem_sim.solvers.explicit import critical_time_step, SolverExplicit
 from gfem_sim.state import Control, State
+from gfem_sim.trajectory import SOLVER_FAILURES
 
 __all__ = ["CASES", "DEFAULT_METHOD", "METHODS", "add_parser", "bench_stability", "build_case", "energy_budget",
            "inverted_tets", "main", "markdown_table", "run_case", "write_png"]
@@ -81,7 +82,7 @@ METHODS = {
 }
 """Method name -> solver configuration (a scene's `solver:` mapping)."""
 
-MAX_SPEED = 50.0
+MAX_SPEED = trajectory.MAX_SPEED
 """[m/s] a node faster than this has blown up (see the module docstring)."""
 
 BASE_MATERIAL = {"model": "neohookean", "youngs_modulus": 1.0e4, "poisson_ratio": 0.45, "density": 1000.0}
@@ -248,13 +249,6 @@ def _total(terms: dict) -> float:
 # -- running ----------------------------------------------------------------------------------
 
 
-def _solver_failures():
-    """Exceptions that mean "the method failed" (not a bug in the bench): solver errors,
-    arithmetic on non-finite values, singular factorisations (scipy's splu raises
-    RuntimeError)."""
-    return (GfemError, ArithmeticError, np.linalg.LinAlgError, RuntimeError)
-
-
 def run_case(setup: CaseSetup, method, steps: int | None = None) -> dict:
     """Run `method` (a METHODS key, or a solver object) on a built case; returns its row."""
     case, model = setup.case, setup.model
@@ -327,7 +321,7 @@ def _march(setup: CaseSetup, solver, steps: int) -> dict:
             try:
                 solver.step(a, b, control, case.dt)
                 wp.synchronize_device(model.device)
-            except _solver_failures() as exc:
+            except SOLVER_FAILURES as exc:
                 failure = f"raised {type(exc).__name__}"
                 break
             a, b = b, a
