@@ -8,6 +8,7 @@ threads do not share a Python interpreter.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import subprocess
 import sys
@@ -19,6 +20,8 @@ from rclpy.parameter import Parameter
 
 from gfem_ros.node import GfemNode, prefer_short_gil_slices
 
+log = logging.getLogger("gfem")
+
 
 def run_demo(duration: float = 6.0, motion: str = "palpate", scene: str = "block", resolution: str = "2000",
              device: str = "cpu", rate_hz: float = 50.0, record: str | None = None) -> dict:
@@ -27,7 +30,7 @@ def run_demo(duration: float = 6.0, motion: str = "palpate", scene: str = "block
     rclpy.init()
     node = None
     try:
-        print(f"gfem demo: starting gfem_node ({scene}, {resolution} tets, {device}, {rate_hz:g} Hz)", file=sys.stderr, flush=True)
+        log.info(f"demo: starting gfem_node ({scene}, {resolution} tets, {device}, {rate_hz:g} Hz)")
         overrides = [Parameter("scene", value=scene), Parameter("resolution", value=str(resolution)),
                      Parameter("device", value=device), Parameter("rate_hz", value=float(rate_hz))]
         if record:
@@ -38,7 +41,7 @@ def run_demo(duration: float = 6.0, motion: str = "palpate", scene: str = "block
         executor.add_node(node)
         spinner = threading.Thread(target=executor.spin, daemon=True)
         spinner.start()
-        print(f"gfem demo: scripted device '{motion}' for {duration:g} s", file=sys.stderr, flush=True)
+        log.info(f"demo: scripted device '{motion}' for {duration:g} s")
         lo, hi = node.sim.scene.mesh.bounds
         contact = [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), hi[2]]  # the middle of the top face
         teleop = subprocess.run(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import json
+import logging
 import os
 from pathlib import Path
 import platform
@@ -12,6 +13,8 @@ import sys
 import time
 
 from gfem_sim.errors import GfemError
+
+_log = logging.getLogger("gfem")
 
 
 def device_name(dev) -> str:
@@ -37,8 +40,8 @@ def write_csv(rows, path) -> None:
 
 
 def log(message: str) -> None:
-    """Progress for the benches: stderr, so that stdout stays the table or the JSON."""
-    print(message, file=sys.stderr, flush=True)
+    """Progress for the benches: the "gfem" logger (stderr), so that stdout stays the table or the JSON."""
+    _log.info(message)
 
 
 def add_output_arguments(parser, csv: bool = False, png: str | None = None) -> None:
