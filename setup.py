@@ -21,8 +21,8 @@ setup(
     install_requires=[
         "numpy>=2.0", "scipy>=1.13", "warp-lang>=1.19,<1.20", "trimesh>=4.0", "rtree>=1.0", "meshio>=5.3", "pyyaml>=6.0",
         "mcap>=1.2", "mcap-ros2-support>=0.5", "rerun-sdk==0.41.0", "matplotlib>=3.8",
-        # ROS 2 Jazzy from PyPI (newer versions belong to a later distro)
-        "ros-rclpy==7.1.6", "ros-rmw-fastrtps-cpp==8.4.3", "ros-common-interfaces==5.3.6",
+        # ROS 2 Jazzy from PyPI, the design card's meta-packages (newer versions belong to a later distro)
+        "ros-jazzy-rclpy[fastrtps]==7.1.6", "ros-jazzy-common-interfaces==5.3.6",
     ],
     extras_require={"peers": ["newton==1.8.0"], "test": ["pytest>=8", "hypothesis>=6"]},
     zip_safe=True,

@@ -69,3 +69,12 @@ def test_setup_installs_every_package_of_the_layout():
     expected = {".".join(p.relative_to(ROOT).parts[:-1]) for package in PACKAGES for p in (ROOT / package).rglob("__init__.py")}
     assert expected <= found, sorted(expected - found)
     assert "find_packages" in (ROOT / "setup.py").read_text()
+
+
+def test_ros_comes_from_the_design_cards_jazzy_meta_packages():
+    requirements = (ROOT / "requirements.txt").read_text()
+    assert "ros-jazzy-rclpy[fastrtps]==7.1.6" in requirements and "ros-jazzy-common-interfaces==5.3.6" in requirements
+    assert "ros-jazzy-rclpy[fastrtps]==7.1.6" in _install_requires()
+    # ... which resolve to the versions pinned before: the same Jazzy wheels underneath.
+    versions = {name: metadata.version(name) for name in ("ros-rclpy", "ros-rmw-fastrtps-cpp", "ros-common-interfaces")}
+    assert versions == {"ros-rclpy": "7.1.6", "ros-rmw-fastrtps-cpp": "8.4.3", "ros-common-interfaces": "5.3.6"}

@@ -83,18 +83,18 @@ class LocalContactSolver:
         pushes the contact nodes by K_c dp, the tissue answers with dx = dt^2 A^-1 K_c dp (A the
         step's system matrix, assembled at `state`), and the force changes by -sum K_c (dp - dx).
         Three linear solves with right-hand sides b_a = K_c e_a, by `method` (default: the
-        class's `method`: "pcg"; "direct" for SolverDirect, the reference):
+        `self.method`: "pcg"; "direct" for SolverDirect, the reference):
 
         "pcg"     flexible CG on the device (`linear_solvers.FlexibleCG`) preconditioned by one
                   symmetric V-cycle of this solver's Galerkin multigrid with a Chebyshev smoother
                   (`GalerkinMultigrid.precondition`; solvers without a multigrid build a "50/all"
                   hierarchy once). Each solve runs until its relative residual |b - A x| / |b|
-                  is below `tol` (default `tol`) and, for the three force solves, the
+                  is below `tol` (default `self.tol`) and, for the three force solves, the
                   estimated error of K below `stiffness_tol` |K| (default
                   `stiffness_tol`; inf: the residual test alone), in at most
-                  `max_iterations` (default `max_iterations`) iterations. With
+                  `max_iterations` (default `self.max_iterations`) iterations. With
                   `warm_start` the solves start from the best combination (a Galerkin
-                  projection) of the solutions of this tool's last `history` calls: the
+                  projection) of the solutions of this tool's last `self.history` calls: the
                   tissue's response changes little between steps. K is formed variationally,
                   K_ba = -sum K_c + dt^2 (b_b.x_a + x_b.r_a) with r the residuals, so its error
                   is quadratic in the solves' errors, -dt^2 e_b.A e_a (e = A^-1 b - x): that is
@@ -178,7 +178,7 @@ class LocalContactSolver:
         return LocalContactModel(position=np.array(p, float), force=force[tool], torque=torque[tool], stiffness=K, torque_stiffness=Kt)
 
     def _pcg(self, Kc_np, active, lever, pushes, free, dt, tool, info, tol, max_iterations, warm_start, stiffness_tol):
-        """K and Kt of contact_stiffness by the "pcg" method (A assembled): the variational forms.
+        """K and Kt of `stiffness` by the "pcg" method (A assembled): the variational forms.
 
         K[b, a] = -sum_i Kc_i[b, a] + dt^2 b_b . A^-1 b_a. With approximate solutions x (residuals
         r = b - A x, errors e = A^-1 b - x) the plain b_b . x_a errs by (A^-1 b_b)^T A e_a, linear
@@ -327,7 +327,7 @@ class LocalContactSolver:
 
     def _initial_guesses(self, rhs, key):
         """Initial guesses for the solves A x_a = rhs[a] from the solutions X stored under `key`
-        (the last `history` calls'): x0_a = X c_a minimising the energy error
+        (the last `self.history` calls'): x0_a = X c_a minimising the energy error
         |x0_a - A^-1 b_a|_A over span(X), i.e. (X^T A X) c_a = X^T b_a (a small system, solved
         on the directions of X that A does not see as nearly dependent). None when there is
         nothing to start from."""

@@ -2,7 +2,7 @@
 
 The simulation steps at 100-500 Hz; a haptic device needs a force every millisecond. After each
 step the solver provides, at the tool position x0, the force f0 and torque t0 on the tool and
-their derivatives with respect to the tool's translation (`SolverImplicit.contact_stiffness`):
+their derivatives with respect to the tool's translation (`local_model.LocalContactSolver`):
 the tissue's response is included, K = dF/dx of the NEXT step (the contact nodes move too), so
 the model renders the tissue's stiffness rather than the far stiffer contact penalty. Between
 steps the device reads
