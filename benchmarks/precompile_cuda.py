@@ -18,12 +18,7 @@ import time
 import warp as wp
 
 from gfem_app.bench.tradeoff import bench_tradeoff
-from gfem_sim.fem import assembly, attachments, contact, elasticity, fracture, plasticity
-from gfem_sim.linalg import linear_solvers, multigrid, smoothers, sparse as linalg
-from gfem_sim.solvers import explicit
-
-GFEM_MODULES = (elasticity, assembly, linalg, smoothers, multigrid, linear_solvers, contact, fracture, attachments,
-                plasticity, explicit)
+from gfem_sim.kernels import MODULES as GFEM_MODULES
 
 
 def _loaded_modules() -> list:
