@@ -20,7 +20,7 @@ timeout 240 python3 -m benchmarks.profile_step --device cuda --resolutions "${RE
   --grids 50/all,50/1000/all --repeats 100 --out "$OUT/profile_h100.json" 2>&1 | quiet
 
 step "haptic path: pose -> wrench with the device contact solve (block 35k)"
-timeout 180 python3 -m gfem_app.cli bench wrench --device cuda --resolution 35k --out "$OUT/bench_wrench_h100.json" \
+timeout 180 python3 -m gfem_app.bench wrench --device cuda --resolution 35k --out "$OUT/bench_wrench_h100.json" \
   --markdown "$OUT/bench_wrench_h100.md" 2>&1 | quiet
 
 step "node step settings on the block (palpation, no reference)"

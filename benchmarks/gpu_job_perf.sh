@@ -9,7 +9,7 @@ quiet() { grep -v "^Module" | grep -v "^\[gfem\]   " | tee -a "$OUT/log.txt"; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$OUT/gpu.txt"
 for res in 35k 160k; do
   echo "=== bench step $res" | tee -a "$OUT/log.txt"
-  timeout "${STEP_TIMEOUT:-150}" python3 -m gfem_app.cli bench step --device cuda --resolutions $res --grids 50/all,50/1000/all \
+  timeout "${STEP_TIMEOUT:-150}" python3 -m gfem_app.bench step --device cuda --resolutions $res --grids 50/all,50/1000/all \
     --steps 200 --out "$OUT/bench_step_gpu_$res.json" 2>&1 | quiet
 done
 [ "${PROFILE:-1}" = 1 ] || exit 0

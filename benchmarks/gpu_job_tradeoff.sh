@@ -8,6 +8,6 @@ mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$OUT/gpu_tradeoff.txt"
 for scene in ${SCENES:-hanging_sphere cantilever block}; do
   echo "=== tradeoff $scene" | tee -a "$OUT/log_tradeoff.txt"
-  timeout "${SCENE_TIMEOUT:-180}" python3 -m gfem_app.cli bench tradeoff --scene "$scene" --device cuda \
+  timeout "${SCENE_TIMEOUT:-180}" python3 -m gfem_app.bench tradeoff --scene "$scene" --device cuda \
     --out "$OUT/tradeoff_${scene}_gpu.json" 2>&1 | grep -v "^Module" | grep "\[gfem\]" | tee -a "$OUT/log_tradeoff.txt"
 done

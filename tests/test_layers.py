@@ -74,3 +74,15 @@ def test_the_check_catches_the_upward_imports_the_old_layout_had():
 
 def test_msg_adapters_relative_imports_stay_inside_the_package():
     assert not violations("from .errors import AdapterError\nfrom . import cdr\n", "msg_adapters.mesh")
+
+
+def test_the_benches_and_the_library_run_without_ros():
+    # The GPU machine has no ROS 2: `python -m gfem_app.bench` and the library must not pull it in.
+    import subprocess
+    import sys
+
+    code = ("import sys, gfem_sim.simulation, gfem_sim.auto, gfem_app.bench.__main__; "
+            "print(sorted(m for m in ('rclpy', 'rerun', 'mcap', 'gfem_ros') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]", out.stdout
