@@ -44,6 +44,10 @@ class MultigridOptions:
     coarse_iterations: CG iterations on the coarsest level.
     cycles: V-cycles per linear solve.
     omega: damping of "damped_jacobi" sweeps.
+    tolerance: None runs `cycles` V-cycles per solve (the paper's); a number makes the V-cycle
+        the preconditioner of CG on the fine level, iterated to this relative residual
+        (`mg_pcg.MultigridPCG`; pre_sweeps sweeps before and after the coarse correction).
+    max_iterations: cap on those CG iterations (with `tolerance`).
     """
 
     smoother: str = "jacobi"
@@ -54,6 +58,8 @@ class MultigridOptions:
     coarse_iterations: int = 20
     cycles: int = 1
     omega: float = 0.67
+    tolerance: float | None = None
+    max_iterations: int = 200
 
     def __post_init__(self):
         for name in ("pre_sweeps", "post_sweeps", "coarse_sweeps"):
@@ -63,6 +69,10 @@ class MultigridOptions:
             raise SolverError("multigrid cycles and coarse_iterations must be >= 1")
         if self.coarse_solver not in COARSE_SOLVERS:
             raise SolverError(f"coarse_solver is {self.coarse_solver!r}; allowed: {', '.join(COARSE_SOLVERS)}")
+        if self.tolerance is not None and not 0.0 < self.tolerance < 1.0:
+            raise SolverError(f"multigrid tolerance is {self.tolerance}; it must be in (0, 1)")
+        if self.max_iterations < 1:
+            raise SolverError(f"multigrid max_iterations is {self.max_iterations}; it must be >= 1")
 
 
 #: The paper's setting (sec. 4.1): 3 fine Jacobi sweeps (l1-Jacobi, see smoothers.py), 20 CG
@@ -72,7 +82,11 @@ PAPER = MultigridOptions(smoother="jacobi", pre_sweeps=3, post_sweeps=0, coarse_
 #: Gauss-Seidel: with one Newton iteration per step, a tool bouncing off the tissue at 1 m/s made
 #: the Gauss-Seidel cycle blow up (tests/test_contact.py), the l1-Jacobi one does not.
 VCYCLE = MultigridOptions(smoother="jacobi", pre_sweeps=2, post_sweeps=2, coarse_solver="cg", coarse_iterations=20)
-PRESETS = {"paper": PAPER, "vcycle": VCYCLE}
+#: For accuracy: the symmetric V-cycle preconditions CG, iterated to a relative residual of
+#: 1e-6 (docs/tradeoff.md compares smoothers and tolerances); the coarsest level is factored
+#: exactly, so the preconditioner is linear. Not graph-capturable (a host test per iteration).
+PCG = MultigridOptions(smoother="chebyshev", pre_sweeps=2, post_sweeps=2, coarse_solver="cholesky", tolerance=1e-6, max_iterations=200)
+PRESETS = {"paper": PAPER, "vcycle": VCYCLE, "pcg": PCG}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -292,6 +306,14 @@ class GalerkinMultigrid:
                 )
             lvl.smoother.prepare(lvl.A)
             finer_values = lvl.flat_values
+        if self.options.coarse_solver == "cholesky":
+            # Factored once per matrix: a preconditioned CG applies the cycle many times.
+            dense = _bsr_to_dense(self.levels[-1].A)
+            # Handles whose free nodes do not span 3D make the operator singular (positive
+            # semi-definite) along affine maps that U sends to zero; a relative shift of 1e-12
+            # keeps Cholesky defined and changes nothing that reaches the fine mesh.
+            dense[np.diag_indices_from(dense)] += 1e-12 * max(np.abs(np.diag(dense)).max(), 1e-300)
+            self._coarse_factor = scipy.linalg.cho_factor(dense)
 
     # -- per right-hand side -------------------------------------------------------------------
     def solve(self, A, b, x) -> None:
@@ -377,13 +399,7 @@ class GalerkinMultigrid:
             # Preconditioned by the (l1) 12x12 diagonal blocks: the paper's plain CG, block-scaled.
             self._cg.solve(lvl.A, lvl.smoother.dinv, lvl.b, lvl.x)
             return
-        dense = _bsr_to_dense(lvl.A)
-        rhs = lvl.b.numpy().ravel()
-        # Handles whose free nodes do not span 3D make the operator singular (positive
-        # semi-definite) along affine maps that U sends to zero; a relative shift of 1e-12 keeps
-        # Cholesky defined and changes nothing that reaches the fine mesh.
-        dense[np.diag_indices_from(dense)] += 1e-12 * max(np.abs(np.diag(dense)).max(), 1e-300)
-        solution = scipy.linalg.cho_solve(scipy.linalg.cho_factor(dense), rhs)
+        solution = scipy.linalg.cho_solve(self._coarse_factor, lvl.b.numpy().ravel())
         lvl.x.assign(solution.reshape(-1, 12))
 
 

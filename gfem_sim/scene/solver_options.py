@@ -46,7 +46,12 @@ OPTIONS = {
     "post_sweeps": Option(_MG, _integer(0)),
     "coarse_iterations": Option(_MG, _integer(1)),
     "cycles": Option(_MG, _integer(1)),
+    # CG preconditioned by the V-cycle to this relative residual (preset pcg: 1e-6), capped.
+    "tolerance": Option(_MG, lambda v, where: fields.number(v, where, positive=True, maximum=0.5)),
+    "max_iterations": Option(_MG, _integer(1)),
     "newton_iterations": Option(_NEWTON, _integer(1)),
+    # Newton stops once max |dv| dt <= newton_tol times the body's size (at most newton_iterations).
+    "newton_tol": Option(_NEWTON, lambda v, where: fields.number(v, where, positive=True)),
     "iterations": Option(("pcg",), _integer(1)),
     "tol": Option(("pcg",), lambda v, where: fields.number(v, where, minimum=0.0)),
     "sweeps": Option(("jacobi",), _integer(1)),
@@ -95,7 +100,7 @@ def solver_from_config(cfg: dict, model):
         if preset not in PRESETS:
             raise SceneError(f"solver.preset is {preset!r}; allowed: {', '.join(PRESETS)}")
         grid = cfg.pop("grid", OPTIONS["grid"].default)
-        extra = {k: cfg.pop(k) for k in ("newton_iterations", "clustering") if k in cfg}
+        extra = {k: cfg.pop(k) for k in ("newton_iterations", "newton_tol", "clustering") if k in cfg}
         options = MultigridOptions(**{**PRESETS[preset].__dict__, **cfg})
         return make_solver("multigrid", model, grid=grid, options=options, **extra)
     return make_solver(name, model, **cfg)

@@ -73,6 +73,11 @@ class SolverImplicit(Solver):
         self.v_k = wp.zeros(n, dtype=wp.vec3d, device=device)
         self.w = wp.zeros(n, dtype=wp.vec3d, device=device)
         self.x_end = wp.zeros(n, dtype=wp.vec3d, device=device)
+        self.last_linear_iterations = None
+        """Iterations of the last step's linear solves, summed over its Newton iterations, for a
+        linear solver that iterates to a tolerance (it reports `last_iterations`); else None."""
+        self.last_linear_converged = True
+        """Whether every linear solve of the last step reached its tolerance."""
 
     def _step(self, state_in, state_out, control, dt):
         model, mat = self.model, self.model.material
@@ -82,6 +87,7 @@ class SolverImplicit(Solver):
         self._fracture_and_flow(state_in.positions, state_out)
         wp.launch(assembly.begin_step, dim=n, inputs=[state_in.velocities, model.fixed, control.fixed_velocity], outputs=[self.v_k], device=device)
         size = model.size
+        self._reset_linear_counts()
         for it in range(self.newton_iterations):
             wp.launch(
                 assembly.linearization_point,
@@ -106,23 +112,33 @@ class SolverImplicit(Solver):
                     break
         wp.launch(assembly.finish_step, dim=n, inputs=[state_in.positions, self.v_k, dt], outputs=[state_out.positions, state_out.velocities], device=device)
 
+    def _reset_linear_counts(self) -> None:
+        counted = isinstance(getattr(self.linear, "last_iterations", None), int)
+        self.last_linear_iterations = 0 if counted else None
+        self.last_linear_converged = True
+
+    def _linear_solve(self) -> None:
+        """self.dv = (approximately) A^-1 self.b, counting iterations where the solver reports them."""
+        self.dv.zero_()
+        self.linear.prepare(self.A)
+        self.linear.solve(self.A, self.b, self.dv)
+        if self.last_linear_iterations is not None:
+            self.last_linear_iterations += self.linear.last_iterations
+            self.last_linear_converged = self.last_linear_converged and self.linear.last_converged
+
     def _newton_direction(self, assemble) -> None:
         """Assemble and solve A dv = b; with project_hessian="auto", exact Hessian first."""
         self._project = self.project_hessian is not False
         if self.project_hessian == "auto":
             self._project = False
         assemble()
-        self.dv.zero_()
-        self.linear.prepare(self.A)
-        self.linear.solve(self.A, self.b, self.dv)
+        self._linear_solve()
         if self.project_hessian == "auto":
             # b is minus the gradient of the potential: dv descends iff b . dv > 0.
             if not float(np.sum(self.b.numpy() * self.dv.numpy())) > 0.0:
                 self._project = True
                 assemble()
-                self.dv.zero_()
-                self.linear.prepare(self.A)
-                self.linear.solve(self.A, self.b, self.dv)
+                self._linear_solve()
 
     def _assemble(self, x_lin, w, hessian_scale, mass_scale, control, v_t, force_scale, inertia_scale, x_contact=None):
         """A and b at the linearisation point x_lin (contact at x_contact, default x_lin)."""

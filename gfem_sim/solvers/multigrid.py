@@ -5,6 +5,7 @@ from __future__ import annotations
 import warp as wp
 
 from gfem_sim.linalg.hierarchy import build_hierarchy, rebuild_for_damage
+from gfem_sim.linalg.mg_pcg import MultigridPCG
 from gfem_sim.linalg.multigrid import PRESETS, GalerkinMultigrid, MultigridOptions
 from gfem_sim.linalg.sparse import count_nonzero
 from gfem_sim.solvers.implicit import SolverImplicit
@@ -21,6 +22,9 @@ class SolverGalerkinMG(SolverImplicit):
         (`hierarchy.rebuild_for_damage`), so the coarse levels never glue a crack shut. The
         samples are kept, so this is a reassignment, not a rebuild; it runs only when the
         damage changed (a one-integer device read per step tells).
+    options: a `MultigridOptions` or a preset name ("paper", "vcycle", "pcg"); with
+        `options.tolerance` each linear solve is CG to that relative residual, preconditioned by
+        one symmetric V-cycle per iteration (`linalg.mg_pcg`), counted in last_linear_iterations.
     clustering: "geodesic" (the paper's) or "euclidean", the distances handles are sampled and
         assigned by (`hierarchy.build_hierarchy`); euclidean is a contrast that lets one handle
         glue together parts that are close in space but not along the body.
@@ -38,7 +42,12 @@ class SolverGalerkinMG(SolverImplicit):
         self._version_seen = 0
         self._counter = wp.zeros(1, dtype=wp.int32, device=model.device)
         self.handle_rebuilds = 0
-        super().__init__(model, GalerkinMultigrid(model, self.hierarchy, options), **kwargs)
+        super().__init__(model, self._linear_solver(model), **kwargs)
+
+    def _linear_solver(self, model):
+        """The paper's fixed V-cycles, or with `options.tolerance` CG preconditioned by one."""
+        multigrid = GalerkinMultigrid(model, self.hierarchy, self.options)
+        return multigrid if self.options.tolerance is None else MultigridPCG(model, multigrid)
 
     def notify_damage(self, state: State) -> None:
         if not self.split_handles:
@@ -53,7 +62,7 @@ class SolverGalerkinMG(SolverImplicit):
             return
         model = self.model
         self.hierarchy = rebuild_for_damage(self.base_hierarchy, model.mesh, model.fixed_mask, model.pattern, state.damage.numpy() != 0)
-        self.linear = GalerkinMultigrid(model, self.hierarchy, self.options)
+        self.linear = self._linear_solver(model)
         self.graphs.clear()
         self.graphs_pending.clear()
         self._damage_seen = count
