@@ -1,9 +1,10 @@
-"""`gfem bench ...`: step, wrench, fracture, tradeoff (speed against accuracy, with peers) and stability."""
+"""`gfem bench ...`: step, wrench, fracture, tradeoff (speed against accuracy, with peers), onestep and stability."""
 
 from __future__ import annotations
 
 from gfem_app.bench.common import add_output_arguments, compute_quietly, log, write_outputs
 from gfem_app.bench.fracture import bench_fracture, fracture_markdown
+from gfem_app.bench.one_step import add_parser as add_one_step_parser, main as one_step_main
 from gfem_app.bench.stability import add_parser as add_stability_parser, main as stability_main
 from gfem_app.bench.step import bench_step, markdown_table
 from gfem_app.bench.tradeoff import add_parser as add_tradeoff_parser, main as tradeoff_main
@@ -47,6 +48,8 @@ def add_parser(sub) -> None:
 
     add_tradeoff_parser(bsub)
 
+    add_one_step_parser(bsub)
+
 
 
 
@@ -55,6 +58,8 @@ def main(args) -> int:
         return stability_main(args)
     if args.bench == "tradeoff":
         return tradeoff_main(args)
+    if args.bench == "onestep":
+        return one_step_main(args)
     if args.bench == "wrench":
         rows = compute_quietly(lambda: bench_wrench(args.resolution, args.grid, args.preset, args.device, args.steps,
                                                     args.warmup, log, args.direct_every))
