@@ -1,4 +1,4 @@
-"""The bench commands' outputs (`gfem bench step` and `gfem bench tradeoff`): stdout is exactly
+"""The bench commands' outputs (`gfem bench step`, `tradeoff` and `onestep`): stdout is exactly
 the JSON with --json, and --out / --markdown / --csv / --png are written. Tiny meshes: what is
 checked here is the plumbing, and that a row carries what docs/benchmarks.md reports."""
 
@@ -39,6 +39,17 @@ def test_bench_tradeoff_writes_every_output_and_redraws_from_json(tmp_path):
           "--markdown", str(tmp_path / "t.md"))
     assert (tmp_path / "t.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "reference (Newton + direct)" in (tmp_path / "t.md").read_text()
+
+
+def test_bench_onestep_reports_one_step_errors_and_iterations(tmp_path):
+    out = _gfem("bench", "onestep", "--scenes", "hanging_sphere", "--resolution", "1500", "--steps", "2", "--device", "cpu",
+                "--configs", "mg,mg_pcg6", "--json", "--markdown", str(tmp_path / "o.md"))
+    paper, pcg = json.loads(out.stdout)
+    assert (paper["config"], pcg["config"]) == ("mg", "mg_pcg6")
+    assert paper["linear_iterations"] is None and pcg["linear_iterations"] > 0
+    # the paper's one cycle against CG to 1e-6 (2.3e-2 and 2.4e-3 measured at 1,920 tets)
+    assert 0 < pcg["one_step_error"] < paper["one_step_error"]
+    assert "MG-PCG to 1e-6" in (tmp_path / "o.md").read_text()
 
 
 def test_a_bad_configuration_is_refused_by_name():

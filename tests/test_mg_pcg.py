@@ -10,6 +10,7 @@ import warp as wp
 
 from gfem_sim import build_model, Control, Material, SceneError, State
 from gfem_sim.fem import assembly
+from gfem_sim.haptics.local_model import LocalContactSolver
 from gfem_sim.linalg.hierarchy import build_hierarchy
 from gfem_sim.linalg.linear_solvers import bsr_to_scipy
 from gfem_sim.linalg.mg_pcg import MultigridPCG
@@ -140,3 +141,10 @@ def test_scene_options_tolerance_and_caps(device):
     assert not capped.last_linear_converged
     paper = solver_from_config({"name": "multigrid", "grid": "50/all"}, model)
     assert isinstance(paper.linear, GalerkinMultigrid) and paper.last_linear_iterations is None
+
+
+def test_the_haptic_local_model_preconditions_with_the_solvers_own_cycle(device):
+    m = mesh.box((0.1, 0.1, 0.1), (4, 4, 4))
+    model = build_model(m, Material("neohookean", 1.0e5, 0.45, 1000.0), m.vertices[:, 2] < 1e-9, device=device)
+    solver = solver_from_config({**PCG, "grid": "4/all"}, model)
+    assert LocalContactSolver(solver)._preconditioner() is solver.linear.multigrid

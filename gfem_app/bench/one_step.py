@@ -19,6 +19,7 @@ import numpy as np
 
 from gfem_app.bench.common import add_output_arguments, compute_quietly, device_name, log, write_outputs
 from gfem_sim.device import init
+from gfem_sim.errors import GfemError
 from gfem_sim.kernels import prepare_kernels
 from gfem_sim.state import State
 from gfem_sim.trajectory import CONFIGS, REFERENCE, build_scenario, make_solver, run_trajectory, trajectory_errors
@@ -39,6 +40,9 @@ def _one_step(scenario, solver, start: State, control) -> np.ndarray:
 
 def bench_one_step(scenes=("hanging_sphere", "block"), resolution="5k", configs=DEFAULT_CONFIGS, steps=10, device=None,
                    log=log) -> list[dict]:
+    unknown = [name for name in configs if name not in CONFIGS]
+    if unknown:
+        raise GfemError(f"configs {unknown} unknown; allowed: {', '.join(CONFIGS)}")
     dev = init(device)
     prepare_kernels(dev)
     rows = []

@@ -21,6 +21,7 @@ from gfem_sim.haptics.rendering import LocalContactModel
 from gfem_sim.linalg import sparse as linalg
 from gfem_sim.linalg.hierarchy import build_hierarchy
 from gfem_sim.linalg.linear_solvers import DirectSolver, FlexibleCG
+from gfem_sim.linalg.mg_pcg import MultigridPCG
 from gfem_sim.linalg.multigrid import PRESETS, GalerkinMultigrid
 from gfem_sim.linalg.smoothers import make_smoother
 from gfem_sim.solvers.implicit import SolverImplicit, SolverPCG
@@ -269,8 +270,11 @@ class LocalContactSolver:
     def _preconditioner(self):
         """The Galerkin multigrid whose symmetric V-cycle preconditions the contact solves: this
         solver's own (it follows handle rebuilds), else one built once on a "50/all" hierarchy."""
-        if isinstance(self.solver.linear, GalerkinMultigrid):
-            return self.solver.linear
+        linear = self.solver.linear
+        if isinstance(linear, MultigridPCG):  # preset pcg: the V-cycle its CG already uses
+            linear = linear.multigrid
+        if isinstance(linear, GalerkinMultigrid):
+            return linear
         if self._mg is None:
             model = self.model
             hierarchy = build_hierarchy(model.mesh, model.fixed_mask, model.pattern, "50/all")

@@ -75,7 +75,7 @@ class SolverImplicit(Solver):
         self.x_end = wp.zeros(n, dtype=wp.vec3d, device=device)
         self.last_linear_iterations = None
         """Iterations of the last step's linear solves, summed over its Newton iterations, for a
-        linear solver that iterates to a tolerance (it reports `last_iterations`); else None."""
+        linear solver that iterates to a tolerance (multigrid `tolerance`); else None."""
         self.last_linear_converged = True
         """Whether every linear solve of the last step reached its tolerance."""
 
@@ -113,8 +113,8 @@ class SolverImplicit(Solver):
         wp.launch(assembly.finish_step, dim=n, inputs=[state_in.positions, self.v_k, dt], outputs=[state_out.positions, state_out.velocities], device=device)
 
     def _reset_linear_counts(self) -> None:
-        counted = isinstance(getattr(self.linear, "last_iterations", None), int)
-        self.last_linear_iterations = 0 if counted else None
+        # A linear solver that iterates to a tolerance reports `last_iterations` and `last_converged`.
+        self.last_linear_iterations = 0 if hasattr(self.linear, "last_converged") else None
         self.last_linear_converged = True
 
     def _linear_solve(self) -> None:
