@@ -70,13 +70,14 @@ CONFIGS = {
     # An exact coarse solve (dense Cholesky on the host: not graph-capturable).
     "mg_cholesky": _mg("MG coarse Cholesky", coarse_solver="cholesky"),
     "mg_cycles4_cholesky": _mg("MG 4 cycles, coarse Cholesky", cycles=4, coarse_solver="cholesky"),
-    # For accuracy: CG preconditioned by one symmetric V-cycle per iteration (Chebyshev x2 before
+    # For accuracy: CG preconditioned by one symmetric V-cycle per iteration (Chebyshev x4 before
     # and after, exact coarse solve), iterated to a relative residual; 1 Newton iteration unless
     # named (then Newton to max |dv| dt <= 1e-6 of the body's size, at most 20 iterations).
     "mg_pcg2": _mg("MG-PCG to 1e-2", preset="pcg", tolerance=1e-2),
     "mg_pcg4": _mg("MG-PCG to 1e-4", preset="pcg", tolerance=1e-4),
     "mg_pcg6": _mg("MG-PCG to 1e-6", preset="pcg", tolerance=1e-6),
-    "mg_pcg6_jacobi": _mg("MG-PCG to 1e-6, l1-Jacobi x2", preset="pcg", tolerance=1e-6, smoother="jacobi"),
+    "mg_pcg6_jacobi": _mg("MG-PCG to 1e-6, l1-Jacobi x4", preset="pcg", tolerance=1e-6, smoother="jacobi"),
+    "mg_pcg6_chebyshev2": _mg("MG-PCG to 1e-6, Chebyshev x2", preset="pcg", tolerance=1e-6, pre_sweeps=2, post_sweeps=2),
     "mg_pcg6_coarse_cg": _mg("MG-PCG to 1e-6, coarse CG x20", preset="pcg", tolerance=1e-6, coarse_solver="cg"),
     "mg_pcg6_newton": _mg("MG-PCG to 1e-6, Newton to 1e-6", preset="pcg", tolerance=1e-6, newton_iterations=20, newton_tol=1e-6),
     "pcg10": Config("PCG x10", "pcg", {"name": "pcg", "iterations": 10, "newton_iterations": 1}),

@@ -26,7 +26,8 @@ from gfem_sim.trajectory import CONFIGS, REFERENCE, build_scenario, make_solver,
 
 __all__ = ["DEFAULT_CONFIGS", "add_parser", "bench_one_step", "main", "markdown_table"]
 
-DEFAULT_CONFIGS = ("mg", "mg_pcg2", "mg_pcg4", "mg_pcg6", "mg_pcg6_jacobi", "mg_pcg6_coarse_cg", "mg_pcg6_newton", "pcg50")
+DEFAULT_CONFIGS = ("mg", "mg_pcg2", "mg_pcg4", "mg_pcg6", "mg_pcg6_chebyshev2", "mg_pcg6_jacobi", "mg_pcg6_coarse_cg", "mg_pcg6_newton",
+                   "pcg50")
 
 
 def _one_step(scenario, solver, start: State, control) -> np.ndarray:

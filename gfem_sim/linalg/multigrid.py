@@ -85,7 +85,7 @@ VCYCLE = MultigridOptions(smoother="jacobi", pre_sweeps=2, post_sweeps=2, coarse
 #: For accuracy: the symmetric V-cycle preconditions CG, iterated to a relative residual of
 #: 1e-6 (docs/tradeoff.md compares smoothers and tolerances); the coarsest level is factored
 #: exactly, so the preconditioner is linear. Not graph-capturable (a host test per iteration).
-PCG = MultigridOptions(smoother="chebyshev", pre_sweeps=2, post_sweeps=2, coarse_solver="cholesky", tolerance=1e-6, max_iterations=200)
+PCG = MultigridOptions(smoother="chebyshev", pre_sweeps=4, post_sweeps=4, coarse_solver="cholesky", tolerance=1e-6, max_iterations=200)
 PRESETS = {"paper": PAPER, "vcycle": VCYCLE, "pcg": PCG}
 
 
