@@ -52,3 +52,25 @@ def ros(ros_env):
     rclpy.init()
     yield rclpy
     rclpy.try_shutdown()
+
+
+#: The size of the positional differences another CPU's rounding makes, and more: a relative
+#: 1e-12 of the body's size (rounding of one operation is 1e-16; replays of the shipped bags on
+#: another CPU measured up to 3e-8 m after a tear, docs/determinism.md).
+PERTURBATION = 1.0e-12
+
+
+def perturbed(positions, scale: float = PERTURBATION, seed: int = 2112) -> np.ndarray:
+    """`positions` (n, 3) [m] each moved by up to `scale` times the body's size, in random
+    directions (nodes at 0 move too, unlike with a relative perturbation of each coordinate)."""
+    X = np.asarray(positions, dtype=np.float64)
+    size = float(np.max(X.max(axis=0) - X.min(axis=0)))
+    return X + scale * size * np.random.default_rng(seed).uniform(-1.0, 1.0, X.shape)
+
+
+@pytest.fixture(params=["exact", "perturbed"])
+def other_cpu(request):
+    """Runs a test twice: with positions as given, and as another CPU might round them
+    (`perturbed`). Call it on the initial (or rest) positions: outcomes that hold only one way
+    are decided by rounding."""
+    return (lambda positions: np.asarray(positions, dtype=np.float64)) if request.param == "exact" else perturbed

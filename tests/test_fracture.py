@@ -94,9 +94,9 @@ def _cut_block(device, material="neohookean"):
     return model
 
 
-def test_a_full_planar_cut_gives_two_watertight_pieces_whose_volumes_add_up(device):
+def test_a_full_planar_cut_gives_two_watertight_pieces_whose_volumes_add_up(device, other_cpu):
     model = _cut_block(device)
-    state = State(model)
+    state = State(model, positions=other_cpu(model.mesh.vertices))
     # A polyline across the block at x = 0.013 (between lattice planes), swept downwards.
     n = cut_polyline(model, state, [[0.013, -0.2, 0.2], [0.013, 0.2, 0.2]], [0.0, 0.0, -1.0], 0.5)
     assert n > 0 and pieces(model.mesh, state.damage.numpy())[0] == 2
@@ -107,6 +107,47 @@ def test_a_full_planar_cut_gives_two_watertight_pieces_whose_volumes_add_up(devi
     assert abs(sum(p.volume for p in parts) - total) < 0.01 * total
     expected = sorted([(0.013 + 0.05) * 0.01, (0.05 - 0.013) * 0.01])
     assert np.allclose(sorted(p.volume for p in parts), expected, rtol=0.01)
+
+
+def test_a_cut_through_a_plane_of_nodes_is_decided_the_same_on_any_cpu(device, other_cpu):
+    """A cut along the lattice plane x = 0, on which 49 nodes lie: rounding puts each of them a
+    few ulps to one side or the other, differently on each CPU. They belong to the side of the
+    cut surface's normal (the band of fracture.CUT_TOLERANCE), so the same edges break from any
+    rounding of the positions: two halves of exactly half the volume, no node left hanging.
+    (Measured before the band: 338 edges and 49 loose nodes unrounded, 223-239 edges and one
+    piece, the cut not through, under this perturbation.)"""
+    model = _cut_block(device)
+    line, down = [[0.0, -0.2, 0.2], [0.0, 0.2, 0.2]], [0.0, 0.0, -1.0]
+    assert np.count_nonzero(model.mesh.vertices[:, 0] == 0.0) == 49
+    exact, state = State(model), State(model, positions=other_cpu(model.mesh.vertices))
+    cut_polyline(model, exact, line, down, 0.5)
+    cut_polyline(model, state, line, down, 0.5)
+    assert np.array_equal(state.damage.numpy(), exact.damage.numpy())
+    assert pieces(model.mesh, state.damage.numpy()) == (2, 0)
+    parts = build_visual_surface(model.mesh, state.damage.numpy(), state.cut_parameter.numpy()).pieces(state.positions.numpy())
+    assert len(parts) == 2 and all(p.is_watertight for p in parts)
+    assert np.allclose([p.volume for p in parts], 0.5 * model.mesh.volumes.sum(), rtol=1e-9)
+
+
+def test_find_and_apply_cut_edges_split_a_cut_into_its_decision_and_its_effect(device):
+    """What a session records and a replay applies: the edges found, applied, give the same
+    state as the cut itself; applying them again breaks nothing more; bad lists are refused."""
+    from gfem_sim.errors import GfemError
+    from gfem_sim.fem.fracture import CutEdges, apply_cut_edges, find_cut_edges, swept_polyline_triangles
+
+    model = _cut_block(device)
+    cut, replayed = State(model), State(model)
+    triangles = swept_polyline_triangles([[0.013, -0.2, 0.2], [0.013, 0.2, 0.2]], [0.0, 0.0, -1.0], 0.5)
+    found = find_cut_edges(model, replayed, triangles)
+    assert replayed.damaged_edge_count == 0  # finding changes nothing
+    assert cut_polyline(model, cut, [[0.013, -0.2, 0.2], [0.013, 0.2, 0.2]], [0.0, 0.0, -1.0], 0.5) == found.edges.size
+    assert apply_cut_edges(model, replayed, found) == found.edges.size and apply_cut_edges(model, replayed, found) == 0
+    assert np.array_equal(cut.damage.numpy(), replayed.damage.numpy())
+    assert np.array_equal(cut.cut_parameter.numpy(), replayed.cut_parameter.numpy(), equal_nan=True)
+    with pytest.raises(GfemError, match="edge ids"):
+        apply_cut_edges(model, replayed, CutEdges(np.array([model.edge_count]), np.array([0.5])))
+    with pytest.raises(GfemError, match="in \\[0, 1\\]"):
+        apply_cut_edges(model, replayed, CutEdges(np.array([0]), np.array([1.5])))
 
 
 def test_a_fully_cut_piece_falls_freely_without_nan(device):
@@ -129,9 +170,10 @@ def test_a_fully_cut_piece_falls_freely_without_nan(device):
     assert solver.handle_rebuilds >= 1
 
 
-def test_blade_sweep_cuts_like_a_polyline(device):
+def test_blade_sweep_cuts_like_a_polyline(device, other_cpu):
     model = _cut_block(device)
-    a, b = State(model), State(model)
+    x0 = other_cpu(model.mesh.vertices)
+    a, b = State(model, positions=x0), State(model, positions=x0)
     cut_polyline(model, a, [[0.013, -0.2, 0.2], [0.013, 0.2, 0.2]], [0.0, 0.0, -1.0], 0.5)
     cut_swept_segment(model, b, [0.013, -0.2, 0.2], [0.013, 0.2, 0.2], [0.013, -0.2, -0.3], [0.013, 0.2, -0.3])
     assert np.array_equal(a.damage.numpy(), b.damage.numpy())

@@ -17,10 +17,17 @@ The pass is two launches over fixed arrays (tets, then edges): its cost does not
 many edges are already broken, and the mesh is never remeshed.
 
 Cutting (`cut_polyline`, `cut_swept_segment`) damages every edge crossed by a swept surface, at
-once, recording where along the edge it was crossed (for the visual surface).
+once, recording where along the edge it was crossed (for the visual surface). Whether an edge
+crosses is a sign test on its nodes' distances to the surface; a node on the surface (within
+`CUT_TOLERANCE` of the body's size) always counts as on the side of the surface's normal, so
+the answer does not depend on rounding (`cut_edges`). `find_cut_edges` and `apply_cut_edges`
+split a cut into its decision and its effect, so a replay can apply the edges a recorded cut
+damaged.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sps
@@ -30,7 +37,8 @@ import warp as wp
 from gfem_sim.errors import GfemError
 from gfem_sim.fem.elasticity import element_stress
 
-__all__ = ["FractureModel", "cut_polyline", "cut_swept_segment", "swept_polyline_triangles"]
+__all__ = ["CUT_TOLERANCE", "CutEdges", "FractureModel", "apply_cut_edges", "cut_polyline", "cut_swept_segment", "cut_tolerance",
+           "find_cut_edges", "swept_polyline_triangles"]
 
 
 @wp.kernel
@@ -133,41 +141,54 @@ class FractureModel:
 # -- cutting -----------------------------------------------------------------------------------
 
 
+#: Half-width of the band around a cut surface, as a fraction of the body's size: a node within
+#: it lies on the surface and counts as being on the side its normal points to. A node that lies
+#: on the surface exactly (a lattice or symmetry plane) is moved off it by rounding, to a side
+#: that depends on the CPU; the band gives it the same side on every CPU. Far wider than rounding,
+#: far narrower than any element (docs/determinism.md).
+CUT_TOLERANCE = 1.0e-9
+
+
 @wp.kernel
 def cut_edges(
     edge_nodes: wp.array(dtype=wp.vec2i),
     x: wp.array(dtype=wp.vec3d),
     triangles: wp.array(dtype=wp.mat33d),
+    tol: wp.float64,
     damage: wp.array(dtype=wp.int32),
     cut_parameter: wp.array(dtype=wp.float64),
-    count: wp.array(dtype=wp.int32),
 ):
-    """Damage edge e if its segment crosses any triangle (rows = corners) of the cut surface."""
+    """Damage intact edge e if it crosses a triangle (rows = corners) of the cut surface: its
+    nodes lie on opposite sides of the triangle's plane, a node within `tol` [m] of the plane
+    counting as on the side of the normal (v1 - v0) x (v2 - v0), and the crossing point lies in
+    the triangle or within `tol` of it. The first triangle crossed sets the cut parameter."""
     e = wp.tid()
+    if damage[e] != 0:
+        return
     n = edge_nodes[e]
     p = x[n[0]]
     q = x[n[1]]
-    d = q - p
-    eps = wp.float64(1.0e-12)
     for k in range(triangles.shape[0]):
-        tri = triangles[k]
-        v0 = tri[0]
-        e1 = tri[1] - v0
-        e2 = tri[2] - v0
-        h = wp.cross(d, e2)
-        a = wp.dot(e1, h)
-        if wp.abs(a) > eps * wp.length(e1) * wp.length(e2) * wp.length(d):
-            f = wp.float64(1.0) / a
-            s = p - v0
-            u = f * wp.dot(s, h)
-            qv = wp.cross(s, e1)
-            v = f * wp.dot(d, qv)
-            t = f * wp.dot(e2, qv)
-            if u >= wp.float64(0.0) and v >= wp.float64(0.0) and u + v <= wp.float64(1.0) and t >= wp.float64(0.0) and t <= wp.float64(1.0):
-                if damage[e] == 0:
+        v0 = triangles[k][0]
+        v1 = triangles[k][1]
+        v2 = triangles[k][2]
+        normal = wp.cross(v1 - v0, v2 - v0)
+        if wp.length(normal) > wp.float64(0.0):  # degenerate triangles cut nothing
+            normal = wp.normalize(normal)
+            sp = wp.dot(p - v0, normal)
+            sq = wp.dot(q - v0, normal)
+            if (sp > -tol) != (sq > -tol):
+                t = wp.clamp(sp / (sp - sq), wp.float64(0.0), wp.float64(1.0))
+                c = p + t * (q - p)
+                # In-plane distances to the three edge lines, positive inside (the corners run
+                # counter-clockwise about the normal).
+                d0 = wp.dot(c - v0, wp.normalize(wp.cross(normal, v1 - v0)))
+                d1 = wp.dot(c - v1, wp.normalize(wp.cross(normal, v2 - v1)))
+                d2 = wp.dot(c - v2, wp.normalize(wp.cross(normal, v0 - v2)))
+                if d0 >= -tol and d1 >= -tol and d2 >= -tol:
                     damage[e] = 1
                     cut_parameter[e] = t
-                    wp.atomic_add(count, 0, 1)
+                    return
 
 
 def swept_polyline_triangles(polyline, direction, depth: float) -> np.ndarray:
@@ -188,20 +209,66 @@ def swept_polyline_triangles(polyline, direction, depth: float) -> np.ndarray:
     return np.concatenate([np.stack([a, b, b + off], axis=1), np.stack([a, b + off, a + off], axis=1)])
 
 
-def _cut(model, state, triangles: np.ndarray) -> int:
+def cut_tolerance(model) -> float:
+    """The band [m] of `cut_edges` for `model`: CUT_TOLERANCE times its rest size."""
+    lo, hi = model.mesh.bounds
+    return CUT_TOLERANCE * float(np.max(hi - lo))
+
+
+@dataclass(frozen=True)
+class CutEdges:
+    """The edges a cut damages: `edges` (k,) int64 rows of mesh.edges and `parameters` (k,)
+    float64 where the cut crosses each, as a fraction from its first node (State.cut_parameter)."""
+
+    edges: np.ndarray
+    parameters: np.ndarray
+
+
+def find_cut_edges(model, state, triangles: np.ndarray) -> CutEdges:
+    """The intact edges of `state` (its deformed positions) that the cut surface `triangles`
+    (k, 3, 3) [m] crosses; `state` is left unchanged."""
+    triangles = np.asarray(triangles, dtype=np.float64).reshape(-1, 3, 3)
     if triangles.shape[0] == 0:
-        return 0
+        return CutEdges(np.zeros(0, np.int64), np.zeros(0))
     dev = model.device
-    count = wp.zeros(1, dtype=wp.int32, device=dev)
+    damage, parameter = wp.clone(state.damage), wp.clone(state.cut_parameter)
     wp.launch(
         cut_edges,
         dim=model.edge_count,
-        inputs=[model.edge_nodes, state.positions, wp.array(triangles, dtype=wp.mat33d, device=dev)],
-        outputs=[state.damage, state.cut_parameter, count],
+        inputs=[model.edge_nodes, state.positions, wp.array(triangles, dtype=wp.mat33d, device=dev), cut_tolerance(model)],
+        outputs=[damage, parameter],
         device=dev,
     )
+    edges = np.flatnonzero(damage.numpy() != state.damage.numpy())
+    return CutEdges(edges, parameter.numpy()[edges])
+
+
+def apply_cut_edges(model, state, cut: CutEdges) -> int:
+    """Damage `cut`'s edges in `state`, each with its cut parameter (an edge already damaged
+    keeps its own). Returns the number of newly damaged edges."""
+    edges = np.asarray(cut.edges, dtype=np.int64)
+    parameters = np.asarray(cut.parameters, dtype=np.float64)
+    if edges.ndim != 1 or edges.shape != parameters.shape:
+        raise GfemError(f"cut edges {edges.shape} and parameters {parameters.shape} must be two lists of one length")
+    if edges.size and not (edges.min() >= 0 and edges.max() < model.edge_count):
+        raise GfemError(f"cut edges must be edge ids in [0, {model.edge_count})")
+    if not np.all((parameters >= 0.0) & (parameters <= 1.0)):
+        raise GfemError("cut parameters must lie in [0, 1]")
+    damage = state.damage.numpy().copy()
+    fresh = damage[edges] == 0
+    if not fresh.any():
+        return 0
+    parameter = state.cut_parameter.numpy().copy()
+    damage[edges[fresh]] = 1
+    parameter[edges[fresh]] = parameters[fresh]
+    state.damage.assign(damage)
+    state.cut_parameter.assign(parameter)
     state.damage_version += 1
-    return int(count.numpy()[0])
+    return int(np.unique(edges[fresh]).size)
+
+
+def _cut(model, state, triangles: np.ndarray) -> int:
+    return apply_cut_edges(model, state, find_cut_edges(model, state, triangles))
 
 
 def cut_polyline(model, state, polyline, direction, depth: float) -> int:
