@@ -114,13 +114,41 @@ def test_hierarchy_samples_and_geodesic_assignment(sphere_model):
     assert set(second.sample_nodes) <= set(first.sample_nodes)  # Omega_3 within Omega_2 (eq. 15)
     free = ~sphere_model.fixed_mask
     assert np.all(first.handle_of[free] >= 0) and np.all(first.handle_of[~free] == -1)
-    # Each free node belongs to its geodesically nearest sample (Dijkstra over rest edge lengths).
+    # Each free node belongs to a geodesically nearest sample: exactly, in the whole length units
+    # the hierarchy measures in (ties are exact there, and any of the tied samples will do), and
+    # to rounding of those units in plain rest lengths.
     from scipy.sparse.csgraph import dijkstra
 
+    from gfem_sim.linalg.hierarchy import length_graph
+
+    nodes = np.flatnonzero(free)
+    d = dijkstra(length_graph(sphere_model.mesh), directed=False, indices=first.sample_nodes)
+    assert np.array_equal(d[first.handle_of[free], nodes], d.min(axis=0)[free])
     d = dijkstra(sphere_model.mesh.node_adjacency, directed=False, indices=first.sample_nodes)
-    nearest = d.argmin(axis=0)
-    assert np.mean(nearest[free] == first.handle_of[free]) > 0.99  # ties may go either way
-    assert np.all(np.isclose(d[first.handle_of[free], np.flatnonzero(free)], d.min(axis=0)[free]))
+    assert np.all(np.isclose(d[first.handle_of[free], nodes], d.min(axis=0)[free]))
+
+
+@pytest.mark.parametrize("clustering", ["geodesic", "euclidean"])
+def test_the_handles_do_not_depend_on_rounding(device, clustering):
+    """The block scene's graded lattice has many equal distances between nodes; with float
+    lengths, the last bits (which differ between CPUs) chose among the tied samples: moving the
+    rest positions by 1e-16 of the body's size changed 4 to 12 of the 50 samples (measured).
+    With lengths in whole DISTANCE_UNITs the ties are exact and go to the lowest index, so the
+    hierarchy built from rest positions rounded otherwise (conftest.perturbed, 1e-16 and 1e-12)
+    is the same. (Euclidean clustering: its samples; nodes join the nearest by a k-d tree.)"""
+    from conftest import perturbed
+    from gfem_sim.mesh import TetMesh
+    from gfem_sim.scene import load_scene
+
+    scene = load_scene("block")
+    m = scene.mesh
+    reference = build_hierarchy(m, scene.fixed_mask, scene.build_model(device).pattern, "50/all", clustering).levels[0]
+    for scale, seed in ((1e-16, 1), (1e-16, 2), (1e-12, 3)):
+        moved = TetMesh(perturbed(m.vertices, scale, seed), m.tets)
+        level = build_hierarchy(moved, scene.fixed_mask, scene.build_model(device).pattern, "50/all", clustering).levels[0]
+        assert np.array_equal(level.sample_nodes, reference.sample_nodes), (scale, seed)
+        if clustering == "geodesic":
+            assert np.array_equal(level.handle_of, reference.handle_of), (scale, seed)
 
 
 @pytest.mark.parametrize("grid,message", [

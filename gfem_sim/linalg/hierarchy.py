@@ -2,7 +2,8 @@
 
 Levels are written coarse-to-fine as in the paper: "50/1000/all" means 1000 handles on the first
 coarse level and 50 on the second. Handles are chosen by furthest-point sampling with geodesic
-distances (Dijkstra over mesh edges weighted by rest length); every free node belongs to its
+distances (Dijkstra over mesh edges weighted by rest length, in whole units so that ties are
+exact and go the same way on every CPU: `DISTANCE_UNIT`); every free node belongs to its
 geodesically nearest handle (piecewise-constant weights w_ij in {0, 1}). Dirichlet nodes belong to
 no handle: the coarse space never moves them.
 
@@ -34,11 +35,34 @@ from scipy.spatial import cKDTree
 
 from gfem_sim.errors import SolverError
 
-__all__ = ["CLUSTERINGS", "CoarseLevel", "Hierarchy", "build_hierarchy", "furthest_point_samples", "parse_grid",
-           "rebuild_for_damage"]
+__all__ = ["CLUSTERINGS", "DISTANCE_UNIT", "CoarseLevel", "Hierarchy", "build_hierarchy", "furthest_point_samples",
+           "length_graph", "parse_grid", "rebuild_for_damage"]
 
 CLUSTERINGS = ("geodesic", "euclidean")
 """Distances handles are sampled and assigned by: along the mesh (the paper's) or straight-line."""
+
+#: Unit of the sampling distances, as a fraction of the body's size. Lengths are whole numbers
+#: of it, so path lengths add up exactly and equal distances are equal: on lattice meshes many
+#: are, and with float lengths their last bits (which differ between CPUs, whose numpy SIMD paths
+#: round differently) would choose among tied samples. Ties now go to the lowest index on any CPU.
+#: 1e-6 of the size is far below any element (docs/determinism.md).
+DISTANCE_UNIT = 1.0e-6
+
+
+def length_graph(mesh, edges: np.ndarray | None = None) -> sps.csr_matrix:
+    """Symmetric node graph over `edges` (default: every mesh edge) weighted by rest length in
+    whole `DISTANCE_UNIT`s of the body's size."""
+    edges = mesh.edges if edges is None else edges
+    X = mesh.vertices
+    unit = _distance_unit(X)
+    length = np.maximum(np.rint(np.linalg.norm(X[edges[:, 1]] - X[edges[:, 0]], axis=1) / unit), 1.0)
+    n = mesh.node_count
+    g = sps.coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(n, n))
+    return (g + g.T).tocsr()
+
+
+def _distance_unit(points: np.ndarray) -> float:
+    return DISTANCE_UNIT * float(np.max(points.max(axis=0) - points.min(axis=0)))
 
 
 def parse_grid(grid: str, node_count: int) -> list[int]:
@@ -106,13 +130,17 @@ def euclidean_furthest_point_samples(points: np.ndarray, count: int, candidates:
     candidates = np.asarray(candidates)
     start = int(candidates[0]) if start is None else start
     cand_points = points[candidates]
-    dist = np.linalg.norm(cand_points - points[start], axis=1)
+    unit = _distance_unit(points)
+
+    def distance(p):  # in whole units, as the geodesic lengths (ties are exact)
+        return np.rint(np.linalg.norm(cand_points - p, axis=1) / unit)
+
+    dist = distance(points[start])
     samples = []
     for _ in range(count):
         k = int(np.argmax(dist))
         samples.append(int(candidates[k]))
-        np.minimum(dist if len(samples) > 1 else np.full_like(dist, np.inf),
-                   np.linalg.norm(cand_points - cand_points[k], axis=1), out=dist)
+        np.minimum(dist if len(samples) > 1 else np.full_like(dist, np.inf), distance(cand_points[k]), out=dist)
     return np.array(samples, dtype=np.int64)
 
 
@@ -223,7 +251,7 @@ def build_hierarchy(mesh, fixed_mask: np.ndarray, pattern, grid: str, clustering
     free = np.flatnonzero(~fixed_mask)
     if counts and counts[0] > free.shape[0]:
         raise SolverError(f"grid {grid!r}: {counts[0]} handles but only {free.shape[0]} free nodes")
-    sample, nearest = _distances(clustering, mesh.node_adjacency, mesh.vertices)
+    sample, nearest = _distances(clustering, length_graph(mesh), mesh.vertices)
     levels = []
     finer_nodes = free  # mesh vertices representing the finer level's unknowns
     rows, cols = pattern.rows, pattern.columns
@@ -247,12 +275,8 @@ def build_hierarchy(mesh, fixed_mask: np.ndarray, pattern, grid: str, clustering
 
 
 def _intact_graph(mesh, damaged: np.ndarray) -> sps.csr_matrix:
-    """Node graph over intact edges only, weighted by rest length."""
-    edges = mesh.edges[~damaged]
-    length = np.linalg.norm(mesh.vertices[edges[:, 1]] - mesh.vertices[edges[:, 0]], axis=1)
-    n = mesh.node_count
-    g = sps.coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(n, n))
-    return (g + g.T).tocsr()
+    """`length_graph` over intact edges only."""
+    return length_graph(mesh, mesh.edges[~damaged])
 
 
 def _split_by_connectivity(owner: np.ndarray, pairs: np.ndarray, items: np.ndarray, representative):
