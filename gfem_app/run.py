@@ -151,7 +151,9 @@ def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, pr
     result["step_ms_median"] = float(np.median(step_ms)) if step_ms else None
     result["steps_per_s"] = 1e3 / result["step_ms_median"] if step_ms else None
     result.update(scene_metrics(scene, positions, damage))
-    if export_surface or export_tets:
+    if (export_surface or export_tets) and not result["finite"]:
+        result["exports_skipped"] = "positions are not finite: the run diverged"  # a mesh of NaNs is no result
+    elif export_surface or export_tets:
         cut = state_0.cut_parameter.numpy() if damage.shape == state_0.damage.shape else None
         if export_surface:
             surface = build_visual_surface(scene.mesh, damage, cut)
@@ -218,9 +220,14 @@ def summary(result: dict) -> str:
     if "tip_deflection_m" in result and not result["static"]:
         lines.append("  (dynamic tip position; compare with Euler-Bernoulli using --static)")
     if not result["finite"]:
-        lines.append("  DIVERGED: non-finite positions")
+        lines.append("  DIVERGED: non-finite positions" + ("; no surface or tet mesh written" if "exports_skipped" in result else ""))
     return "\n".join(lines)
 
 
-def jsonable(d: dict) -> dict:
-    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+def jsonable(value):
+    """`value` with every non-finite float, at any depth, as None (JSON has no NaN)."""
+    if isinstance(value, dict):
+        return {k: jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    return None if isinstance(value, float) and not math.isfinite(value) else value

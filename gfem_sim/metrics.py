@@ -24,7 +24,7 @@ def tip_deflection(mesh, positions: np.ndarray, axis: int = 2) -> float:
     """Downward displacement [m] of the free end (x = max) of a beam, averaged over its face."""
     x = mesh.vertices[:, 0]
     tip = x >= x.max() - 1e-9 * max(x.max() - x.min(), 1e-300)
-    return float(-(positions[tip, axis] - mesh.vertices[tip, axis]).mean())
+    return float((mesh.vertices[tip, axis] - positions[tip, axis]).mean())  # rest - deformed: +0.0 at rest, not -0.0
 
 
 def euler_bernoulli_tip_deflection(length, width, height, youngs_modulus, density, g) -> float:

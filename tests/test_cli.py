@@ -36,6 +36,28 @@ def test_grid_and_solver_options():
     assert json.loads(out.stdout)["grid"] == "20/100/all"
 
 
+@pytest.mark.parametrize("outputs", [[], ["--export-tets", "t.vtu", "--export-surface", "s.obj", "--record", "r.mcap", "--csv", "c.csv"]])
+def test_a_diverged_run_exits_3_with_its_json_whatever_it_writes(tmp_path, outputs):
+    """Explicit integration at 80 times its stable step (0.005 s on a 200-tet cantilever) blows
+    up within 60 steps. The run still prints its JSON (finite: false, non-finite numbers as
+    null) and exits 3; a NaN surface or tet mesh is not written (the tet export used to refuse
+    it with "bad input", exit 2, no JSON)."""
+    out = subprocess.run([sys.executable, "-m", "gfem_app.cli", "run", "cantilever", "--solver", "explicit", "--resolution", "200",
+                          "--steps", "60", "--json", "--device", "cpu", *outputs], capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert out.returncode == 3, out.stderr
+    result = json.loads(out.stdout)
+    assert result["finite"] is False and result["tip_deflection_m"] is None
+    if outputs:
+        assert result["exports_skipped"] and not (tmp_path / "t.vtu").exists() and not (tmp_path / "s.obj").exists()
+        assert (tmp_path / "c.csv").exists() and result["record"] == "r.mcap"
+
+
+def test_no_steps_means_no_deflection():
+    out = _gfem("run", "cantilever", "--steps", "0", "--resolution", "200", "--json", "--device", "cpu")
+    assert out.returncode == 0, out.stderr
+    assert '"tip_deflection_m": 0.0' in out.stdout  # not -0.0
+
+
 def test_errors_are_one_clear_line():
     out = _gfem("run", "no_such_scene")
     assert out.returncode == 2

@@ -127,6 +127,8 @@ class RunRecorder:
         now = self.t0 + _ns(t)
         damage = state.damage.numpy()
         positions = state.positions.numpy()
+        if not np.all(np.abs(positions) <= np.finfo(np.float32).max):  # NaN fails too
+            return  # a diverging run: its surface no longer fits the float32 messages (gfem run exits 3)
         if np.count_nonzero(damage) != self._damaged:
             self._damaged = int(np.count_nonzero(damage))
             self.visual = build_visual_surface(self.mesh, damage != 0, state.cut_parameter.numpy())
