@@ -100,6 +100,11 @@ def _cmd_session(args) -> int:
                   f"{result['wrench_max_deviation_n']:.3g} N ({result['wrench_max_relative_deviation']:.3g} of the largest "
                   f"{result['wrench_max_n']:.3g} N), surface {result['surface_max_deviation_m']:.3g} m over "
                   f"{result['surface_frames']} frames, topology {'reproduced' if result['topology_reproduced'] else 'DIFFERENT'}")
+            if result.get("cuts"):
+                print(f"  cuts: {result['cuts']}, {result['cuts_with_recorded_edges']} applied as recorded; recomputing them "
+                      f"here differs by {result['cut_edges_recomputed_differently']} edges"
+                      + ("" if result["cuts_with_recorded_edges"] == result["cuts"] else
+                         " (the others were recomputed: the session holds no cut edges for them)"))
         return 0 if ok else 1
     if args.command == "play":
         result = play(args.session, rate=args.rate)

@@ -16,11 +16,16 @@ __all__ = ["Cut", "Pin", "Release", "SetToolMode"]
 
 @dataclass(frozen=True)
 class Cut:
-    """A cut: `polyline` (k, 3) [m] swept `depth` [m] along the unit `direction` (3,)."""
+    """A cut: `polyline` (k, 3) [m] swept `depth` [m] along the unit `direction` (3,).
+
+    edges: the edges it damages (`fem.fracture.CutEdges`). None in a request: the step finds
+    them; in a step report, the ones it damaged; given in a request (a replay), they are applied
+    as they are, whatever the surface crosses now."""
 
     polyline: np.ndarray
     direction: np.ndarray
     depth: float
+    edges: object = None
 
 
 @dataclass(frozen=True)

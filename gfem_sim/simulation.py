@@ -27,7 +27,7 @@ from gfem_sim.commands import Cut, Pin, Release, SetToolMode
 from gfem_sim.errors import GfemError
 from gfem_sim.fem.attachments import Attachments, checked_sphere, Springs
 from gfem_sim.fem.contact import quaternion_to_matrix, Tool
-from gfem_sim.fem.fracture import cut_polyline, swept_polyline_triangles
+from gfem_sim.fem.fracture import apply_cut_edges, find_cut_edges, swept_polyline_triangles
 from gfem_sim.haptics.local_model import LocalContactSolver
 from gfem_sim.haptics.rendering import LocalContactModel
 from gfem_sim.host_copy import HostCopies
@@ -74,6 +74,9 @@ class StepReport:
     damaged_edges: int
     cut_edges: int
     """Edges newly damaged by cuts applied in this step."""
+    cut_mismatches: int
+    """Edges by which this step's replayed cuts (`Simulation.cut(..., edges=)`) differ from the
+    edges they cross on this state (0 when no cut is replayed)."""
     topology_changed: bool
     residual: float
     """Relative residual |b - A dv| / |b| of the last linear solve (0 if b = 0)."""
@@ -85,7 +88,7 @@ class StepReport:
     tool_orientation: np.ndarray = None
     """The tool orientation this step used, unit quaternion (x, y, z, w)."""
     cuts: list = None
-    """The `commands.Cut`s applied at the start of this step."""
+    """The `commands.Cut`s applied at the start of this step, with the edges each damaged."""
     commands: list = None
     """The anchor and mode requests (`commands.Pin`, `Release`, `SetToolMode`) applied at its start."""
     anchor_events: list = None
@@ -178,13 +181,16 @@ class Simulation:
         with self._lock:
             self._pose = (p, q / np.linalg.norm(q))
 
-    def cut(self, polyline, direction=None, depth: float | None = None) -> None:
-        """Queue a cut: `polyline` (k, 3) [m] swept `depth` along `direction`, applied next step."""
+    def cut(self, polyline, direction=None, depth: float | None = None, edges=None) -> None:
+        """Queue a cut: `polyline` (k, 3) [m] swept `depth` along `direction`, applied next step.
+
+        edges: the `CutEdges` this cut damaged when it was recorded (replay): the step applies
+        them instead of the edges it finds, and reports by how many edges the two differ."""
         direction = self.cut_direction if direction is None else np.asarray(direction, float)
         depth = self.cut_depth if depth is None else float(depth)
         swept_polyline_triangles(polyline, direction, depth)  # validate now, in the caller's thread
         with self._lock:
-            self._cuts.append(Cut(np.asarray(polyline, float), direction, depth))
+            self._cuts.append(Cut(np.asarray(polyline, float), direction, depth, edges))
 
     def pin(self, anchor_id: int, center, radius: float) -> None:
         """Queue an anchor: pin the free nodes within `radius` [m] of `center` [m] where they are
@@ -237,7 +243,7 @@ class Simulation:
         with self._lock:
             (p, q), cuts, self._cuts = self._pose, self._cuts, []
             commands, self._commands = self._commands, []
-        cut_count = sum(cut_polyline(self.model, self.state, c.polyline, c.direction, c.depth) for c in cuts)
+        cut_count, cut_mismatches, cuts = self._apply_cuts(cuts)
         self.tool = replace(self.tool, position=p, orientation=q)
         self.control.set_tools([self.tool])
         events = self._attach(commands)
@@ -276,11 +282,26 @@ class Simulation:
             self.topology_version += 1
         return StepReport(
             time=self.time, step_ms=1e3 * (time.perf_counter() - t0), local_model_ms=local_ms,
-            damaged_edges=damaged, cut_edges=cut_count, topology_changed=changed,
+            damaged_edges=damaged, cut_edges=cut_count, cut_mismatches=cut_mismatches, topology_changed=changed,
             residual=residual, finite=bool(np.all(np.isfinite(force))), force=force[0],
             tool_position=p, tool_orientation=q, cuts=cuts, commands=commands,
             anchor_events=events, rolled_back=rolled_back, recovered=recovered,
         )
+
+    def _apply_cuts(self, cuts) -> tuple[int, int, list]:
+        """Apply the queued cuts in order: the edges each crosses now or, for a replayed cut, the
+        edges it damaged when recorded. Returns (edges newly damaged, edges by which the replayed
+        cuts differ from a recomputation on this state, the cuts with the edges they damaged)."""
+        count = mismatches = 0
+        applied = []
+        for c in cuts:
+            found = find_cut_edges(self.model, self.state, swept_polyline_triangles(c.polyline, c.direction, c.depth))
+            if c.edges is not None:
+                mismatches += int(np.setxor1d(found.edges, c.edges.edges).size)
+            edges = found if c.edges is None else c.edges
+            count += apply_cut_edges(self.model, self.state, edges)
+            applied.append(replace(c, edges=edges))
+        return count, mismatches, applied
 
     def _attach(self, ops) -> list[str]:
         """Apply queued anchor/mode requests, start a brush grab on touch, and put the springs

@@ -1,5 +1,6 @@
 """Sessions end to end: the node records what it publishes, a killed node leaves a readable file,
-the shipped bags replay to what they recorded, Rerun gets every frame, and a bag drives a node."""
+the shipped bags replay to what they recorded (here and on another CPU), Rerun gets every frame,
+and a bag drives a node."""
 
 from pathlib import Path
 import signal
@@ -9,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from conftest import perturbed
 from test_node import SCENE, Device, start_node, wait_for
 
 from gfem_ros.recording.reader import read_messages, summary
@@ -89,12 +91,76 @@ def test_shipped_bag_replays_to_its_recording(bag):
     assert result["wrench_max_relative_deviation"] <= 1e-6, result
     assert result["surface_max_deviation_m"] <= 1e-6, result
     assert result["topology_reproduced"], result
+    # Every recorded cut carries its edges, and recomputing it on the replayed state agrees.
+    assert result["cuts_with_recorded_edges"] == result["cuts"] and result["cut_edges_recomputed_differently"] == 0, result
+
+
+def _record_cut_session(path, steps: int = 8, cut_at: int = 3):
+    """A node session without the middleware: the block at 1k tets (as the shipped bags), a cut
+    along its plane of nodes y = 0 (the cut bag's line), the surface recorded as the node does."""
+    import gfem_sim
+    from gfem_ros import parameters
+    from gfem_ros.recording.session import SessionRecorder
+    from gfem_ros.topics import MESH_QOS
+    import msg_adapters as adapt
+    from rclpy.qos import QoSProfile
+
+    params = {spec.name: spec.default for spec in parameters.SPECS}
+    params.update(resolution="1000", rate_hz=50.0)
+    sim = parameters.simulation(params, gfem_sim.init("cpu"))
+    recorder = SessionRecorder(path, params)
+    recorder.add_topic("/surface_mesh", "shape_msgs/msg/Mesh", MESH_QOS)
+    recorder.add_topic("/surface_points", "sensor_msgs/msg/PointCloud2", QoSProfile(depth=2))
+    for k in range(steps):
+        if k == cut_at:
+            sim.cut([[-0.02, 0.0, 0.001], [0.0, 0.0, 0.001]])
+        sim.set_tool_pose([0.02, 0.02, 0.02], [0.0, 0.0, 0.0, 1.0])
+        report = sim.step()
+        recorder.write_step(sim, report)
+        vertices, triangles = sim.surface()
+        if report.topology_changed:
+            recorder.write("/surface_mesh", adapt.mesh_cdr(vertices, triangles))
+        recorder.write("/surface_points", adapt.pointcloud2_cdr(vertices, report.time, "world"))
+    recorder.close()
+    return sim
+
+
+@pytest.mark.parametrize("shift", [1e-12, 1e-7])
+def test_a_cut_session_replays_its_topology_on_another_cpu(tmp_path, monkeypatch, shift):
+    """Another CPU, simulated: the replay starts from rest positions moved by `shift` of the
+    body's size. 1e-12 is rounding-sized (conftest.PERTURBATION): the cut's band decides every
+    node on the cut plane the same way, so recomputing the cut agrees with the recording. 1e-7
+    is 100 times the band: nodes on the plane change sides, the recomputed cut differs, and the
+    replay says so, but applies the recorded edges, so the topology is the recorded one."""
+    from gfem_ros import parameters
+    from gfem_ros.recording.session import replay
+
+    path = tmp_path / "cut.mcap"
+    recorded = _record_cut_session(path)
+    assert recorded.state.damaged_edge_count > 0
+    build = parameters.simulation
+
+    def other_cpu(params, device):  # the rest state replay starts from, as another CPU might round it
+        sim = build(params, device)
+        sim._rest.positions.assign(perturbed(sim.model.mesh.vertices, shift))
+        sim.reset()
+        return sim
+
+    monkeypatch.setattr(parameters, "simulation", other_cpu)
+    result = replay(path, progress=False)
+    assert result["topology_reproduced"] and result["topologies"] == 1, result
+    assert result["cuts"] == result["cuts_with_recorded_edges"] == 1, result
+    if shift == 1e-12:
+        assert result["cut_edges_recomputed_differently"] == 0, result
+    else:
+        assert result["cut_edges_recomputed_differently"] > 0, result
 
 
 def test_shipped_bags_hold_their_motions():
     counts = {b.stem: summary(b)["topics"] for b in BAGS}
     assert set(counts) == {"palpate", "cut", "tear"}
     assert counts["cut"]["/gfem/step/cut"]["count"] >= 1 and counts["cut"]["/cut_line"]["count"] >= 1
+    assert counts["cut"]["/gfem/step/cut_edges"]["count"] == counts["cut"]["/gfem/step/cut"]["count"]
     for name, topics in counts.items():
         assert topics["/tool/measured_cp"]["count"] > 1000, name  # a 1 kHz device stream
         assert topics["/surface_mesh"]["count"] >= 1

@@ -7,13 +7,18 @@ make a replay deterministic, because which pose a step used depends on thread ti
     /gfem/step/tool_pose  PoseStamped     the pose step k used (scene frame), stamp = its end time
     /gfem/step/wrench     WrenchStamped   the step's contact force on the tool (world frame)
     /gfem/step/cut        PolygonStamped  a cut applied at the start of that step
+    /gfem/step/cut_edges  std_msgs/String the edges that cut damaged, written right after it
+                                          (JSON: {"edges": [[a, b], ...] node pairs, "t": [...]
+                                          where the cut crossed each, from node a)
     /gfem/step/attach     std_msgs/String an anchor or tool-mode request applied at the start of
                                           that step (JSON: {"op": "pin", "id", "center", "radius"},
                                           {"op": "release", "id"}, {"op": "mode", "mode"})
 
 and a metadata record "gfem" with the node's parameters (scene, resolution, rate, solver, ...).
 `replay` rebuilds that simulation, feeds it the step poses and cuts, and compares its wrench and
-surface with the recorded ones.
+surface with the recorded ones. Which edges a cut damages is a geometric decision on the
+positions of that moment, which another CPU reproduces only to rounding: replay applies the
+recorded edges (the recorded topology) and counts the edges a recomputation disagrees with.
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ from gfem_ros.recording.writer import McapRecorder, RecordingError
 from gfem_ros.topics import MESH_QOS
 import gfem_sim
 from gfem_sim.commands import Pin, Release
+from gfem_sim.fem.fracture import CutEdges
 from gfem_sim.visual import build_visual_surface
 import msg_adapters as adapt
 
@@ -44,6 +50,7 @@ STEP_POSE = "/gfem/step/tool_pose"
 STEP_WRENCH = "/gfem/step/wrench"
 STEP_CUT = "/gfem/step/cut"
 STEP_ATTACH = "/gfem/step/attach"
+STEP_CUT_EDGES = "/gfem/step/cut_edges"
 METADATA = "gfem"
 RUN_METADATA = "gfem_run"
 
@@ -61,7 +68,8 @@ class SessionRecorder:
         self.mcap.add_metadata(METADATA, {k: repr(v) for k, v in parameters.items()})
         self._default_qos = QoSProfile(depth=10)
         for topic, type_name in ((STEP_POSE, "geometry_msgs/msg/PoseStamped"), (STEP_WRENCH, "geometry_msgs/msg/WrenchStamped"),
-                                 (STEP_CUT, "geometry_msgs/msg/PolygonStamped"), (STEP_ATTACH, "std_msgs/msg/String")):
+                                 (STEP_CUT, "geometry_msgs/msg/PolygonStamped"), (STEP_ATTACH, "std_msgs/msg/String"),
+                                 (STEP_CUT_EDGES, "std_msgs/msg/String")):
             self.mcap.add_topic(topic, type_name, self._default_qos)
         self.error = None
 
@@ -86,6 +94,7 @@ class SessionRecorder:
         now = time.time_ns()
         for cut in report.cuts:
             self.write(STEP_CUT, adapt.polygon_stamped_msg(cut.polyline, stamp, "world"), now)
+            self.write(STEP_CUT_EDGES, cut_edges_msg(sim.model.mesh, cut.edges), now)
         for command in report.commands:
             self.write(STEP_ATTACH, _attach_msg(command), now)
         self.write(STEP_POSE, adapt.pose_stamped_msg(report.tool_position, report.tool_orientation, stamp, "world"), now)
@@ -155,6 +164,25 @@ def _attach_msg(command):
     return String(data=json.dumps(data))
 
 
+def cut_edges_msg(mesh, cut: CutEdges) -> String:
+    """The edges a cut damaged as a std_msgs/String holding JSON: node pairs (readable without
+    our edge numbering) and cut parameters (json writes floats exactly)."""
+    return String(data=json.dumps({"edges": mesh.edges[cut.edges].tolist(), "t": [float(t) for t in cut.parameters]}))
+
+
+def cut_edges_from_msg(mesh, text: str) -> CutEdges:
+    """The `CutEdges` of a `cut_edges_msg` text, on `mesh`; ValueError if a pair is no edge of it."""
+    data = json.loads(text)
+    pairs = np.sort(np.asarray(data["edges"], dtype=np.int64).reshape(-1, 2), axis=1)
+    n = mesh.node_count
+    keys = mesh.edges[:, 0].astype(np.int64) * n + mesh.edges[:, 1]  # ascending: edges are sorted rows
+    wanted = pairs[:, 0] * n + pairs[:, 1]
+    ids = np.minimum(np.searchsorted(keys, wanted), keys.shape[0] - 1)
+    if not np.array_equal(keys[ids], wanted):
+        raise ValueError("recorded cut edges are not edges of this mesh (recorded with another scene or resolution?)")
+    return CutEdges(ids, np.asarray(data["t"], dtype=np.float64))
+
+
 def _apply_attach(sim, text: str) -> None:
     """Queue a recorded anchor/mode request (see `_attach_msg`) on `sim`."""
     op = json.loads(text)
@@ -189,7 +217,10 @@ def replay(path, device: str = "cpu", progress: bool = True) -> dict:
 
     Returns the max deviation of the step wrench [N] (absolute and relative to the largest
     recorded force), of the surface vertices [m] (every recorded `surface_points` frame, matched to
-    the step that preceded it in the file) and whether each recorded topology was reproduced.
+    the step that preceded it in the file) and whether each recorded topology was reproduced;
+    `cuts`, how many of them were applied as recorded (`cuts_with_recorded_edges`; sessions
+    recorded before cut edges were recorded have none, and their cuts are recomputed) and by how
+    many edges recomputing those on the replayed state differs (`cut_edges_recomputed_differently`).
     """
     if run_arguments(path) is not None:
         raise ValueError(f"{path}: a `gfem run` session: replay it with gfem_app.replay (it re-runs the run)")
@@ -197,22 +228,27 @@ def replay(path, device: str = "cpu", progress: bool = True) -> dict:
     sim = parameters.simulation(session_parameters(path), dev)
     total = summary(path)["message_count"]
     wrench_dev, force_max, vertex_dev, frames, steps, topologies, topology_ok = 0.0, 0.0, 0.0, 0, 0, 0, True
-    pending_cuts, pending_attach = [], []
+    cuts = {"cuts": 0, "cuts_with_recorded_edges": 0, "cut_edges_recomputed_differently": 0}
+    pending_cuts, pending_attach = [], []  # [polyline, recorded CutEdges or None], JSON texts
     last_report = time.monotonic()
     for i, (topic, _, _, data) in enumerate(read_messages(path)):
         if topic == STEP_CUT:
-            pending_cuts.append(adapt.polyline_from_msg(deserialize_message(data, PolygonStamped))[0])
+            pending_cuts.append([adapt.polyline_from_msg(deserialize_message(data, PolygonStamped))[0], None])
+        elif topic == STEP_CUT_EDGES and pending_cuts:
+            pending_cuts[-1][1] = cut_edges_from_msg(sim.model.mesh, deserialize_message(data, String).data)
         elif topic == STEP_ATTACH:
             pending_attach.append(deserialize_message(data, String).data)
         elif topic == STEP_POSE:
             position, quaternion, _, _ = adapt.pose_from_msg(deserialize_message(data, PoseStamped))
-            for polyline in pending_cuts:
-                sim.cut(polyline)
+            for polyline, edges in pending_cuts:
+                sim.cut(polyline, edges=edges)
+                cuts["cuts"] += 1
+                cuts["cuts_with_recorded_edges"] += edges is not None
             for text in pending_attach:
                 _apply_attach(sim, text)
             pending_cuts, pending_attach = [], []
             sim.set_tool_pose(position, quaternion)
-            sim.step()
+            cuts["cut_edges_recomputed_differently"] += sim.step().cut_mismatches
             steps += 1
         elif topic == STEP_WRENCH:
             force, _, _, _ = adapt.wrench_from_msg(deserialize_message(data, WrenchStamped))
@@ -237,5 +273,5 @@ def replay(path, device: str = "cpu", progress: bool = True) -> dict:
         "session": str(path), "device": str(dev), "steps": steps, "surface_frames": frames, "topologies": topologies,
         "wrench_max_deviation_n": wrench_dev, "wrench_max_n": force_max,
         "wrench_max_relative_deviation": wrench_dev / force_max if force_max > 0 else 0.0,
-        "surface_max_deviation_m": vertex_dev, "topology_reproduced": topology_ok,
+        "surface_max_deviation_m": vertex_dev, "topology_reproduced": topology_ok, **cuts,
     }
