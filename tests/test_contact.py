@@ -103,34 +103,50 @@ def test_wrench_in_the_tool_frame():
     assert np.allclose(f, [0.0, -1.0, 0.0]) and np.allclose(t, [0.0, 0.0, 2.0])
 
 
-def test_a_fast_tool_in_and_out_is_stable(block):
-    """A 5 mm sphere driven 8 mm into the block at 1 m/s and pulled out, at 200 Hz: no NaN, the
-    force stays below 3x the static force at the same depth (impact pressure rho c v over the
-    contact patch is of the order of the static load here: c = sqrt(E/rho) ~ 3 m/s), and the
-    tissue returns to rest."""
+def test_a_fast_tool_in_and_out_is_stable(block, other_cpu):
+    """A 5 mm sphere pressed 4 mm into the block at 1 m/s (over half the tissue's shear wave
+    speed, 1.9 m/s) and pulled out at 1 m/s, stepped at 1 kHz with the node's settings (two
+    Newton iterations, a 0.5 h contact ramp: simulation.device_tool): no NaN, the tissue comes
+    back to rest, and the force stays below what the physics allows. A rigid body striking an
+    elastic half-space at v meets at most the plane-wave (water-hammer) pressure rho c_p v over
+    its contact area pi a^2, a^2 = 2 R d - d^2, on top of the static force at its depth: 0.46 N +
+    0.35 N here; measured peak 0.50 N (the converged solve 0.37 N), also from the initial
+    positions another CPU's rounding might give.
+
+    The tool moves 1 mm (0.3 of the elements it meets) per step. At 200 Hz it moved 5 mm, its
+    own radius, in one step and landed with its centre on a surface node, whose push direction
+    is then 0/0: the one-cycle step's peak was set by solve error and rounding (1.3 to 5.6 N
+    across coarse spaces and cycle settings against 0.58 N converged; docs/determinism.md)."""
+    from gfem_sim.simulation import device_tool
+
     scene, model = block
-    solver = SolverGalerkinMG(model, grid="50/all")
-    lm = LocalContactSolver(solver)
-    dt, v, depth = 0.005, 1.0, 0.008
-    tool = indentation_tool(scene, "sphere", 0.005, 0.0)
-    a, b, control = State(model), State(model), Control(model)
-    path = list(np.arange(1, int(depth / (v * dt)) + 1) * v * dt)
-    path = path + path[::-1][1:] + [0.0]
+    solver = SolverGalerkinMG(model, grid="50/all", newton_iterations=2)
+    dt, v, depth, radius = 0.001, 1.0, 0.004, 0.005
+    tool = device_tool(scene, "sphere", radius)
+    top = replace(tool, position=tool.position - np.array([0.0, 0.0, 0.01]))  # tip on the top face
+    down = list(np.arange(1, round(depth / (v * dt)) + 1) * v * dt)
+    path = down + down[::-1][1:] + [0.0, -0.001, -0.002] + [-0.002] * 400  # out, clear, settle 0.4 s
+    a, b, control = State(model, positions=other_cpu(model.mesh.vertices)), State(model), Control(model)
     forces = []
-    for d in path + [0.0] * 400:
-        control.set_tools([replace(tool, position=tool.position - np.array([0.0, 0.0, d]))])
+    for d in path:
+        control.set_tools([replace(top, position=top.position - np.array([0.0, 0.0, d]))])
         solver.step(a, b, control, dt)
         a, b = b, a
         forces.append(np.linalg.norm(solver.contact_wrench(a, control)[0][0]))
     x = a.positions.numpy()
     assert np.all(np.isfinite(x)) and np.all(np.isfinite(forces))
-    static = SolverDirect(model)
-    s, c = State(model), Control(model)
-    c.set_tools([replace(tool, position=tool.position - np.array([0.0, 0.0, depth]))])
-    static.solve_static(s, c)
+    assert np.abs(x - model.mesh.vertices).max() < 0.02 * depth  # back at rest (measured 1.6e-5 m)
+    static, s, c = SolverDirect(model), State(model), Control(model)
+    for k in range(1, 9):  # pressed in steps, so each Newton solve starts near its answer
+        c.set_tools([replace(top, position=top.position - np.array([0.0, 0.0, depth * k / 8]), smoothing=0.05 * tool.smoothing / 0.5)])
+        assert static.solve_static(s, c, tol=1e-9)["converged"]
     f_static = np.linalg.norm(static.contact_wrench(s, c)[0][0])
-    assert max(forces) < 3.0 * f_static, (max(forces), f_static)
-    assert np.abs(x - model.mesh.vertices).max() < 0.02 * depth
+    m = scene.material
+    lam = m.youngs_modulus * m.poisson_ratio / ((1 + m.poisson_ratio) * (1 - 2 * m.poisson_ratio))
+    mu = m.youngs_modulus / (2 * (1 + m.poisson_ratio))
+    c_p = np.sqrt((lam + 2 * mu) / m.density)
+    impact = m.density * c_p * v * np.pi * (2 * radius * depth - depth**2)
+    assert max(forces) < f_static + impact, (max(forces), f_static, impact)
 
 
 def test_local_model_predicts_the_next_step(block):
