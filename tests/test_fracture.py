@@ -183,8 +183,11 @@ def test_blade_sweep_cuts_like_a_polyline(device, other_cpu):
 def test_handles_that_follow_the_crack_let_it_open(device, grid):
     """A block held at its top, cut through horizontally: the lower part must fall freely. With
     the handles split along the cut it does (as in the converged solve); with the original
-    handles, those straddling the cut glue the two sides and the part hangs back
-    (measured after 20 steps: 0.206 m with, 0.066 / 0.053 m without, free fall 0.206 m)."""
+    handles, those straddling the cut glue the two sides and the part hangs back (measured
+    after 20 steps, 20/all and 6/all: 0.2035 and 0.2060 m with, 0.029 and 0.021 m without, free
+    fall 0.2060 m). The split fall's shortfall is the one-cycle solve's (20 coarse CG
+    iterations), so it depends on the coarse space: -0.9 to -1.1 % with float lengths, whose
+    ties chose the handles by rounding (rest positions moved by 1e-12), -1.2 % with exact ties."""
     m = mesh.box((0.1, 0.1, 0.1), (6, 6, 6), origin=(-0.05, -0.05, -0.05))
     drops = {}
     for mode in ("direct", "split", "glued"):
@@ -201,7 +204,7 @@ def test_handles_that_follow_the_crack_let_it_open(device, grid):
         drops[mode] = m.vertices[lower, 2].mean() - a.positions.numpy()[lower, 2].mean()
     free_fall = 9.81 * 0.01**2 * 20 * 21 / 2
     assert drops["direct"] == pytest.approx(free_fall, rel=1e-3)
-    assert drops["split"] == pytest.approx(drops["direct"], rel=0.01), drops
+    assert drops["split"] == pytest.approx(drops["direct"], rel=0.02), drops  # glued: 86 % short
     assert drops["glued"] < 0.5 * drops["direct"], drops
 
 
@@ -241,22 +244,52 @@ def _gfem(*args):
 
 
 def test_charpy_splits_into_two_pieces_with_a_load_cmod_curve(tmp_path):
+    """`gfem run charpy`: the bar splits into two and stays in two to the end of the run (each
+    half hangs from its pin; docs/determinism.md), with the load peaking before the split and
+    the crack mouth opening."""
     csv = tmp_path / "charpy.csv"
     out = _gfem("run", "charpy", "--json", "--device", "cpu", "--csv", str(csv))
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout)
-    assert result["damaged_edges"] > 0 and result["step_ms_median"] > 0
+    assert result["pieces"] == 2 and result["step_ms_median"] > 0
     data = np.genfromtxt(csv, delimiter=",", names=True)
-    # The bar splits into two. (Afterwards the freed halves whip about on their clamps and may
-    # break there too: when depends on rounding, so the end state is not the check.)
     split = np.flatnonzero(data["pieces"] >= 2)
     assert split.size, "the bar never split"
-    assert data["pieces"][split[0]] == 2, data["pieces"][split[0]]
+    assert np.all(data["pieces"][split[0]:] == 2), "a third piece broke off after the split"
     load, cmod = data["tool0_fz_n"][: split[0] + 1], data["cmod_m"][: split[0] + 1]
     peak = int(np.argmax(load))
     assert load[peak] > 0 and 0 < peak < len(load) - 1
     assert load[-1] < 0.05 * load[peak]  # the load has dropped when the bar splits
     assert cmod[-1] > 10 * cmod[peak // 2]  # the crack mouth opens
+
+
+def _run_fracture_scene(device, name, positions=None):
+    """(pieces after each step, final state) of a fracture scene run as its file says."""
+    scene = load_scene(name)
+    model = scene.build_model(device)
+    solver = scene.make_solver(model)
+    a, b, control = State(model, positions=positions), State(model), scene.make_control(model)
+    counts = []
+    for k in range(scene.steps):
+        control.set_tools(scene.tools_at((k + 1) * scene.dt))  # backward Euler: end-of-step pose
+        solver.step(a, b, control, scene.dt)
+        a, b = b, a
+        counts.append(pieces(model.mesh, a.damage.numpy())[0])
+    return np.array(counts), a
+
+
+def test_charpy_splits_the_same_from_positions_another_cpu_might_round(device):
+    """The CLI test above runs Charpy as built; this runs it from initial positions moved by
+    1e-12 of its size (conftest.perturbed). Measured: the split at step 192 with 184 damaged
+    edges both ways (with clamped ends and a one-layer notch: at steps 215-289 or never, then a
+    third piece at a step set by rounding)."""
+    from conftest import perturbed
+
+    scene = load_scene("charpy")
+    counts, state = _run_fracture_scene(device, "charpy", perturbed(scene.mesh.vertices))
+    assert np.all(np.isfinite(state.positions.numpy()))
+    split = np.flatnonzero(counts >= 2)
+    assert split.size and np.all(counts[split[0]:] == 2), counts
 
 
 def test_export_of_the_cracked_surface_and_tet_mesh(tmp_path):
@@ -274,13 +307,8 @@ def test_export_of_the_cracked_surface_and_tet_mesh(tmp_path):
     assert tets.points.shape[0] == load_scene("steak").mesh.node_count and "damaged_edges" in tets.cell_data
 
 
-def test_steak_tears_in_two(device):
+def test_steak_tears_in_two(device, other_cpu):
     scene = load_scene("steak")
-    model = scene.build_model(device)
-    solver = scene.make_solver(model)
-    a, b, control = State(model), State(model), scene.make_control(model)
-    for _ in range(scene.steps):
-        solver.step(a, b, control, scene.dt)
-        a, b = b, a
-    assert np.all(np.isfinite(a.positions.numpy()))
-    assert pieces(model.mesh, a.damage.numpy())[0] == 2
+    counts, state = _run_fracture_scene(device, "steak", other_cpu(scene.mesh.vertices))
+    assert np.all(np.isfinite(state.positions.numpy()))
+    assert counts[-1] == 2, counts
