@@ -8,8 +8,12 @@ session records, so a replay applies the same requests at the same steps).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from gfem_sim.fem.fracture import CutEdges
 
 __all__ = ["Cut", "Pin", "Release", "SetToolMode"]
 
@@ -25,7 +29,7 @@ class Cut:
     polyline: np.ndarray
     direction: np.ndarray
     depth: float
-    edges: object = None
+    edges: CutEdges | None = None
 
 
 @dataclass(frozen=True)
