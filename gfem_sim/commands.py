@@ -8,19 +8,28 @@ session records, so a replay applies the same requests at the same steps).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from gfem_sim.fem.fracture import CutEdges
 
 __all__ = ["Cut", "Pin", "Release", "SetToolMode"]
 
 
 @dataclass(frozen=True)
 class Cut:
-    """A cut: `polyline` (k, 3) [m] swept `depth` [m] along the unit `direction` (3,)."""
+    """A cut: `polyline` (k, 3) [m] swept `depth` [m] along the unit `direction` (3,).
+
+    edges: the edges it damages (`fem.fracture.CutEdges`). None in a request: the step finds
+    them; in a step report, the ones it damaged; given in a request (a replay), they are applied
+    as they are, whatever the surface crosses now."""
 
     polyline: np.ndarray
     direction: np.ndarray
     depth: float
+    edges: CutEdges | None = None
 
 
 @dataclass(frozen=True)
