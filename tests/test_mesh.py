@@ -130,6 +130,29 @@ def test_beam_placement():
     np.testing.assert_allclose(moved.bounds, [[0, -0.1, 0.9], [1, 0.1, 1.1]], atol=1e-15)
 
 
+@pytest.mark.parametrize("cells", [(6, 4, 3), (1, 1, 1), (2, 3, 1)])
+def test_five_tet_split_is_a_conforming_tiling(cells):
+    """Five tets per cell, mirrored from cell to cell: every cell is tiled exactly (volumes add up,
+    all positive), every interior face is shared by two tets, and the outer surface is the same
+    two triangles per square as the Kuhn split's."""
+    mesh = gm.box(size=(0.3, 0.2, 0.1), cells=cells, origin=(1.0, -2.0, 0.5), split="five")
+    kuhn = gm.box(size=(0.3, 0.2, 0.1), cells=cells, origin=(1.0, -2.0, 0.5))
+    assert mesh.tet_count == 5 * np.prod(cells) and mesh.node_count == kuhn.node_count
+    assert (mesh.volumes > 0).all() and mesh.volumes.sum() == pytest.approx(0.3 * 0.2 * 0.1, rel=1e-12)
+    gm.check_conforming(mesh)
+    counts = face_counts(mesh)
+    assert set(np.unique(counts)) <= {1, 2} and (counts == 1).sum() == len(kuhn.boundary_faces)
+    assert mesh.surface_trimesh().is_watertight
+
+
+def test_split_reaches_beam_and_tensor_box():
+    assert gm.beam(0.5, 0.1, 0.04, cells=(10, 4, 2), split="five").tet_count == 5 * 10 * 4 * 2
+    graded = gm.tensor_box(gm.graded_axis(0, 1, 4, 0.0, 4.0), [0, 0.5, 1], [0, 1], split="five")
+    assert graded.tet_count == 5 * 4 * 2 * 1 and graded.volumes.sum() == pytest.approx(1.0, rel=1e-12)
+    with pytest.raises(MeshError, match="split"):
+        gm.box(split="six")
+
+
 def test_box_rejects_bad_arguments():
     with pytest.raises(MeshError, match="box size"):
         gm.box(size=(1, 0, 1))

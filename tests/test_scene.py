@@ -48,6 +48,13 @@ def test_a_scene_file_loads(tmp_path):
     assert scene.material.youngs_modulus == 1.0e4  # YAML 1.2 float, not the string '1.0e4'
 
 
+def test_mesh_split_sets_the_tets_per_cell(tmp_path):
+    for split, per_cell in (("kuhn", 6), ("five", 5)):
+        mesh = load_scene(_write(tmp_path, BASE.replace("type: box,", f"type: box, split: {split},"))).mesh
+        cells = np.prod([len(np.unique(mesh.vertices[:, i])) - 1 for i in range(3)])
+        assert mesh.tet_count == per_cell * cells and abs(mesh.tet_count / 600 - 1) < 0.1  # the target still holds
+
+
 @pytest.mark.parametrize("change,field", [
     (("fixed: [", "fixd: ["), "fixd"),
     (("youngs_modulus: 1.0e4", "youngs_modulus: -5"), "youngs_modulus"),
@@ -59,6 +66,7 @@ def test_a_scene_file_loads(tmp_path):
     (("type: box", "type: blob"), "mesh.type"),
     (("axis: z", "axis: w"), "fixed[0].slab.axis"),
     (("resolution: 600", "resolution: huge"), "resolution"),
+    (("type: box,", "type: box, split: six,"), "mesh.split"),
     (("mesh: {type: box, size: [0.1, 0.1, 0.1]}\n", ""), "mesh"),
 ])
 def test_bad_fields_are_named(tmp_path, change, field):

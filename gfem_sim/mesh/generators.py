@@ -1,11 +1,11 @@
-"""Mesh generators on Kuhn lattices: box, graded and tensor boxes, beam, fork, sphere; tet-count targets."""
+"""Mesh generators on lattices of cubes split into tets: box, graded and tensor boxes, beam, fork, sphere; tet-count targets."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from gfem_sim.errors import MeshError
-from gfem_sim.mesh.lattice import cube_centres, fit_boundary, kuhn_tets, lattice_points, voxel_mesh
+from gfem_sim.mesh.lattice import cube_centres, fit_boundary, lattice_points, lattice_tets, voxel_mesh
 from gfem_sim.mesh.tetmesh import remove_unused_vertices, TetMesh, validate
 
 __all__ = ["box", "graded_axis", "tensor_box", "fork", "fork_cells", "beam", "sphere", "cells_for_tet_count"]
@@ -31,17 +31,17 @@ def _finite_point(name: str, value) -> np.ndarray:
     return array
 
 
-def box(size=(1.0, 1.0, 1.0), cells=(4, 4, 4), origin=(0.0, 0.0, 0.0)) -> TetMesh:
-    """Axis-aligned box [origin, origin + size] [m] of cx*cy*cz cells, 6 Kuhn tets per cell.
+def box(size=(1.0, 1.0, 1.0), cells=(4, 4, 4), origin=(0.0, 0.0, 0.0), split: str = "kuhn") -> TetMesh:
+    """Axis-aligned box [origin, origin + size] [m] of cx*cy*cz cells, each split into tets.
 
-    size: 3 positive lengths [m]; cells: 3 positive ints; origin: min corner [m].
-    Conforming (every interior face shared by exactly two tets); 6*cx*cy*cz tets,
-    (cx+1)(cy+1)(cz+1) nodes.
+    size: 3 positive lengths [m]; cells: 3 positive ints; origin: min corner [m]; split: a
+    `lattice.SPLITS` name (6 Kuhn tets per cell, or 5). Conforming (every interior face shared
+    by exactly two tets); SPLITS[split]*cx*cy*cz tets, (cx+1)(cy+1)(cz+1) nodes.
     """
     size = _positive_triple("box size", size)
     cells = _positive_triple("box cells", cells, integer=True)
     origin = _finite_point("box origin", origin)
-    return validate(lattice_points(origin, size, cells), kuhn_tets(cells))
+    return validate(lattice_points(origin, size, cells), lattice_tets(cells, split=split))
 
 
 def graded_axis(lo: float, hi: float, cells: int, focus: float | None = None, ratio: float = 1.0) -> np.ndarray:
@@ -74,15 +74,15 @@ def graded_axis(lo: float, hi: float, cells: int, focus: float | None = None, ra
     return np.unique(coords)
 
 
-def tensor_box(xs, ys, zs) -> TetMesh:
+def tensor_box(xs, ys, zs, split: str = "kuhn") -> TetMesh:
     """Box on a tensor-product lattice with the given increasing node coordinates per axis [m]
-    (e.g. from `graded_axis`), 6 Kuhn tets per cell."""
+    (e.g. from `graded_axis`), each cell split into tets as `box` does."""
     axes = [np.asarray(a, dtype=float) for a in (xs, ys, zs)]
     for name, a in zip("xyz", axes):
         if a.ndim != 1 or a.shape[0] < 2 or not np.all(np.isfinite(a)) or np.any(np.diff(a) <= 0):
             raise MeshError(f"tensor_box {name} coordinates must be >= 2 finite, strictly increasing values")
     points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    return validate(points, kuhn_tets(np.array([a.shape[0] - 1 for a in axes])))
+    return validate(points, lattice_tets(np.array([a.shape[0] - 1 for a in axes]), split=split))
 
 
 def fork_cells(prong_length: float, thickness: float, gap: float, base_length: float, cells_across: int) -> dict:
@@ -125,22 +125,22 @@ def fork(prong_length: float, thickness: float, gap: float, base_length: float, 
     keep = np.ones(cells, dtype=bool)
     keep[n["base"]:, n["across"]:n["across"] + n["gap"], :] = False  # the slot
     points = np.stack(np.meshgrid(xs, ys, zs, indexing="ij"), axis=-1).reshape(-1, 3)
-    return validate(*remove_unused_vertices(points, kuhn_tets(cells, keep)))
+    return validate(*remove_unused_vertices(points, lattice_tets(cells, keep)))
 
 
-def beam(length: float, width: float, height: float, cells=None, origin=None) -> TetMesh:
+def beam(length: float, width: float, height: float, cells=None, origin=None, split: str = "kuhn") -> TetMesh:
     """Box beam along +x: x in [0, length], centred on the x axis in y (width) and z (height) [m].
 
     cells: (nx, ny, nz); None picks near-cubic cells with 4 across the thinner side.
     origin: where the centre of the x = 0 end face goes [m] (default (0, 0, 0)); the cantilever
-    scene clamps that face.
+    scene clamps that face. split: how cells become tets, as in `box`.
     """
     size = _positive_triple("beam (length, width, height)", (length, width, height))
     if cells is None:
         spacing = size[1:].min() / 4
         cells = np.maximum(np.rint(size / spacing), 1).astype(int)
     start = np.zeros(3) if origin is None else _finite_point("beam origin", origin)
-    return box(size, cells, start - np.array([0.0, size[1] / 2, size[2] / 2]))
+    return box(size, cells, start - np.array([0.0, size[1] / 2, size[2] / 2]), split)
 
 
 def sphere(radius: float, cells_across: int, center=(0.0, 0.0, 0.0)) -> TetMesh:

@@ -1,4 +1,5 @@
-"""Kuhn lattices: cubes split into 6 tets, voxel meshes and boundary fitting onto a true surface."""
+"""Lattices of cubes split into tets (6 Kuhn tets, or 5 tets mirrored cube to cube), voxel meshes and
+boundary fitting onto a true surface."""
 
 from __future__ import annotations
 
@@ -7,10 +8,11 @@ import logging
 
 import numpy as np
 
+from gfem_sim.errors import MeshError
 from gfem_sim.mesh.tetmesh import (TET_FACES, _boundary_nodes, _compact, _frozen, _shape_quality, _unique_rows,
                                    remove_unused_vertices)
 
-__all__ = ["cube_centres", "fit_boundary", "kuhn_tets", "lattice_points", "voxel_mesh"]
+__all__ = ["SPLITS", "cube_centres", "fit_boundary", "lattice_points", "lattice_tets", "voxel_mesh"]
 
 log = logging.getLogger("gfem.mesh")
 
@@ -38,6 +40,22 @@ def _kuhn_corners() -> np.ndarray:
 
 _KUHN_CORNERS = _frozen(_kuhn_corners())
 
+# The 5-tet split: four corner tets and a central one on the corners 100, 010, 001, 111, positively
+# oriented; odd cubes (i + j + k odd) take it mirrored in x, so that every shared face is cut along
+# the same diagonal from both sides.
+_FIVE_CORNERS = _frozen(np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]],
+                                  [[1, 1, 0], [0, 1, 0], [1, 0, 0], [1, 1, 1]],
+                                  [[1, 0, 1], [1, 0, 0], [0, 0, 1], [1, 1, 1]],
+                                  [[0, 1, 1], [0, 0, 1], [0, 1, 0], [1, 1, 1]],
+                                  [[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1]]]))
+_FIVE_MIRRORED = _frozen(np.concatenate([1 - _FIVE_CORNERS[..., :1], _FIVE_CORNERS[..., 1:]], axis=-1)[:, [0, 2, 1, 3]])
+
+SPLITS = {"kuhn": 6, "five": 5}
+"""How a lattice cube becomes tets, and how many: "kuhn" (the 6 tets about the main diagonal, the
+same in every cube) or "five" (5 tets, mirrored from cube to cube). The five-tet split has no
+preferred diagonal and fewer tets per node, so it is less stiff in bending and near
+incompressibility (docs/accuracy.md)."""
+
 
 def lattice_points(origin: np.ndarray, size: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """((cx+1)(cy+1)(cz+1), 3) float64 lattice nodes [m], x-major; the far corner is exact."""
@@ -45,18 +63,27 @@ def lattice_points(origin: np.ndarray, size: np.ndarray, cells: np.ndarray) -> n
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
 
 
-def kuhn_tets(cells: np.ndarray, keep: np.ndarray | None = None) -> np.ndarray:
-    """(6 * kept cubes, 4) int32 Kuhn tets of the kept cubes of a (cx, cy, cz) lattice.
+def lattice_tets(cells: np.ndarray, keep: np.ndarray | None = None, split: str = "kuhn") -> np.ndarray:
+    """(SPLITS[split] * kept cubes, 4) int32 tets of the kept cubes of a (cx, cy, cz) lattice.
 
     keep: optional (cx, cy, cz) bool mask of cubes to split; all cubes when None.
+    split: a `SPLITS` name.
     """
+    if split not in SPLITS:
+        raise MeshError(f"split is {split!r}; allowed: {', '.join(SPLITS)}")
     cx, cy, cz = (int(c) for c in cells)
     strides = np.array([(cy + 1) * (cz + 1), cz + 1, 1])
     i, j, k = np.meshgrid(np.arange(cx), np.arange(cy), np.arange(cz), indexing="ij")
     cube_origin = i * strides[0] + j * strides[1] + k
-    cube_origin = cube_origin[keep] if keep is not None else cube_origin.ravel()
-    offsets = _KUHN_CORNERS @ strides  # (6, 4)
-    return (cube_origin[:, None, None] + offsets[None]).reshape(-1, 4).astype(np.int32)
+    odd = (i + j + k) % 2 == 1
+    if keep is not None:
+        cube_origin, odd = cube_origin[keep], odd[keep]
+    cube_origin, odd = cube_origin.ravel(), odd.ravel()
+    if split == "kuhn":
+        offsets = (_KUHN_CORNERS @ strides)[None]  # (1, 6, 4)
+    else:
+        offsets = np.where(odd[:, None, None], (_FIVE_MIRRORED @ strides)[None], (_FIVE_CORNERS @ strides)[None])
+    return (cube_origin[:, None, None] + offsets).reshape(-1, 4).astype(np.int32)
 
 
 def _window_corner(array: np.ndarray, corner: tuple) -> np.ndarray:
@@ -129,7 +156,7 @@ def voxel_mesh(origin: np.ndarray, spacing: float, keep: np.ndarray) -> tuple[np
     keep = _fill_pinches(keep)
     cells = np.array(keep.shape)
     vertices = lattice_points(origin, spacing * cells, cells)
-    return remove_unused_vertices(vertices, kuhn_tets(cells, keep))
+    return remove_unused_vertices(vertices, lattice_tets(cells, keep))
 
 
 def cube_centres(origin: np.ndarray, spacing: float, cells: np.ndarray) -> np.ndarray:

@@ -22,11 +22,12 @@ DATA_PATH_ENV = "GFEM_DATA_PATH"
 
 
 
-def _cells(target: int, *, aspect=(1.0, 1.0, 1.0), fill: float = 1.0, where: str = "mesh") -> tuple[int, int, int]:
+def _cells(target: int, *, aspect=(1.0, 1.0, 1.0), fill: float = 1.0, where: str = "mesh",
+           tets_per_cell: int = 6) -> tuple[int, int, int]:
     """Lattice cells for about `target` tets; SceneError where the shape is so elongated that
     one cell across its thinnest side already means far more tets than asked for."""
-    cells = meshes.cells_for_tet_count(target, aspect=aspect, fill=fill)
-    count = 6.0 * fill * float(np.prod(np.asarray(cells, dtype=float)))
+    cells = meshes.cells_for_tet_count(target, aspect=aspect, fill=fill, tets_per_cell=tets_per_cell)
+    count = tets_per_cell * fill * float(np.prod(np.asarray(cells, dtype=float)))
     if count > 4.0 * target + 10_000:
         raise SceneError(
             f"{where}: side ratios {', '.join(f'{a:.3g}' for a in aspect)} are too extreme for resolution {target}: "
@@ -64,28 +65,30 @@ def _fork_cells_across(target: int, prong_length, thickness, gap, base_length) -
 
 def build_mesh(spec: dict, target: int, base: Path) -> meshes.TetMesh:
     kind = fields.string(fields.require(spec, "type", "mesh"), "mesh.type", ("beam", "box", "sphere", "fork", "file"))
+    if kind in ("beam", "box"):  # lattices: each cube split into `mesh.split` tets
+        split = fields.string(spec.get("split", "kuhn"), "mesh.split", tuple(meshes.SPLITS))
     if kind == "beam":
-        fields.mapping(spec, "mesh", {"type", "length", "width", "height"})
+        fields.mapping(spec, "mesh", {"type", "length", "width", "height", "split"})
         L, W, H = (fields.length(fields.require(spec, k, "mesh"), f"mesh.{k}") for k in ("length", "width", "height"))
-        return meshes.beam(L, W, H, cells=_cells(target, aspect=(L, W, H)))
+        return meshes.beam(L, W, H, cells=_cells(target, aspect=(L, W, H), tets_per_cell=meshes.SPLITS[split]), split=split)
     if kind == "box":
-        fields.mapping(spec, "mesh", {"type", "size", "origin", "remove", "grading"})
+        fields.mapping(spec, "mesh", {"type", "size", "origin", "remove", "grading", "split"})
         size = fields.vector3(fields.require(spec, "size", "mesh"), "mesh.size")
         if np.any(size <= 0):
             raise SceneError(f"mesh.size must be positive, got {size.tolist()}")
         for i in range(3):
             fields.length(size[i], f"mesh.size[{i}]")
         origin = fields.point(spec.get("origin", [0, 0, 0]), "mesh.origin")
-        cells = _cells(target, aspect=tuple(size))
+        cells = _cells(target, aspect=tuple(size), tets_per_cell=meshes.SPLITS[split])
         if "grading" in spec:
             # Cells shrink towards a focus point (where a tool touches), growing `ratio`-fold outwards.
             g = fields.mapping(spec["grading"], "mesh.grading", {"focus", "ratio"})
             focus = fields.vector3(fields.require(g, "focus", "mesh.grading"), "mesh.grading.focus")
             ratio = fields.number(g.get("ratio", 4.0), "mesh.grading.ratio", minimum=1.0, maximum=1.0e6)
             axes = [meshes.graded_axis(origin[i], origin[i] + size[i], cells[i], focus[i], ratio) for i in range(3)]
-            box = meshes.tensor_box(*axes)
+            box = meshes.tensor_box(*axes, split=split)
         else:
-            box = meshes.box(size, cells, origin)
+            box = meshes.box(size, cells, origin, split)
         return _remove_tets(box, spec.get("remove", []))
     if kind == "fork":
         fields.mapping(spec, "mesh", {"type", "prong_length", "thickness", "gap", "base_length"})
