@@ -12,11 +12,12 @@ import numpy as np
 import warp as wp
 
 from gfem_ros.recording.session import RunRecorder
+from gfem_sim.accuracy import accuracy_warnings
 from gfem_sim.auto import choose
 from gfem_sim.device import init
 from gfem_sim.errors import GfemError
 from gfem_sim.fem.material import MATERIAL_PRESETS
-from gfem_sim.indentation import dent_depth, hertz_force, indent_schedule, indentation_tool
+from gfem_sim.indentation import contact_point, dent_depth, hertz_force, indent_schedule, indentation_tool
 from gfem_sim.kernels import prepare_kernels
 from gfem_sim.metrics import pieces, probe_values, scene_metrics
 from gfem_sim.scene.scene import load_scene
@@ -84,6 +85,10 @@ def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, pr
         if indent is None or not indent > 0.0:
             raise GfemError("--tool needs --indent DEPTH (metres, > 0)")
         indenter = indentation_tool(scene, tool, tool_radius, indent)
+    # Said before the run, which may be long: what this mesh cannot resolve.
+    warnings = accuracy_warnings(scene, contact_point(scene), tool_radius, indent) if indenter else accuracy_warnings(scene)
+    for warning in warnings:
+        log.warning(f"warning: {warning}")
     result = {
         "scene": scene.name,
         "device": str(dev),
@@ -92,6 +97,7 @@ def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, pr
         "node_count": model.node_count,
         "tet_count": model.tet_count,
         "dt": dt,
+        "warnings": warnings,
     }
     step_ms = []
     if static:
@@ -151,6 +157,8 @@ def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, pr
     result["step_ms_median"] = float(np.median(step_ms)) if step_ms else None
     result["steps_per_s"] = 1e3 / result["step_ms_median"] if step_ms else None
     result.update(scene_metrics(scene, positions, damage))
+    if static and "analytic_tip_deflection_m" in result:  # a dynamic run's tip still swings
+        result["tip_deflection_error"] = result["tip_deflection_m"] / result["analytic_tip_deflection_m"] - 1.0
     if export_surface or export_tets:
         cut = state_0.cut_parameter.numpy() if damage.shape == state_0.damage.shape else None
         if export_surface:
@@ -168,6 +176,8 @@ def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, pr
         result.update(tool=tool, tool_radius_m=tool_radius, indent_m=indent, force_n=float(force[0][2]))
         if tool == "sphere" and not plastic:
             result["hertz_force_n"] = hertz_force(scene, tool_radius, indent)
+            if static:
+                result["force_error"] = result["force_n"] / result["hertz_force_n"] - 1.0
         if plastic and not static:
             result["dent_depth_m"] = dent_depth(scene, indenter, positions)
     if plastic:
@@ -212,11 +222,13 @@ def summary(result: dict) -> str:
                 "force_n", "hertz_force_n", "dent_depth_m", "plastic_strain_max", "plastic_tets"):
         if key in result:
             lines.append(f"  {key}: {result[key]:.6g}" if isinstance(result[key], float) else f"  {key}: {result[key]}")
-    if "tip_deflection_m" in result and result["static"]:
-        err = result["tip_deflection_m"] / result["analytic_tip_deflection_m"] - 1.0
-        lines.append(f"  tip deflection vs Euler-Bernoulli: {100 * err:+.2f} %")
+    if "tip_deflection_error" in result:
+        lines.append(f"  tip deflection vs Euler-Bernoulli: {100 * result['tip_deflection_error']:+.2f} %")
+    if "force_error" in result:
+        lines.append(f"  force vs Hertz: {100 * result['force_error']:+.2f} %")
     if "tip_deflection_m" in result and not result["static"]:
         lines.append("  (dynamic tip position; compare with Euler-Bernoulli using --static)")
+    lines.extend(f"  warning: {warning}" for warning in result["warnings"])
     if not result["finite"]:
         lines.append("  DIVERGED: non-finite positions")
     return "\n".join(lines)

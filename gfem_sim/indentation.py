@@ -7,27 +7,32 @@ import numpy as np
 
 from gfem_sim.fem.contact import Tool
 
-__all__ = ["dent_depth", "hertz_force", "indent_schedule", "indentation_tool"]
+__all__ = ["contact_point", "dent_depth", "hertz_force", "indent_schedule", "indentation_tool"]
+
+
+def contact_point(scene) -> np.ndarray:
+    """Where the indentation tool first touches [m]: the middle of the scene's top face."""
+    lo, hi = scene.mesh.bounds
+    centre = 0.5 * (lo + hi)
+    return np.array([centre[0], centre[1], hi[2]])
 
 
 def indentation_tool(scene, shape: str, radius: float, depth: float):
     """A tool above the middle of the scene's top face, `depth` [m] into it (tip below the
     surface), and its velocity (zero): the Hertz indentation set-up."""
-    lo, hi = scene.mesh.bounds
-    centre = 0.5 * (lo + hi)
+    x0, y0, top = contact_point(scene)
     X, edges = scene.mesh.vertices, scene.mesh.edges
-    top = X[:, 2].max()
     # Penalty stiffness and smoothing from the element size where the tool touches (the block is
     # graded): kappa = 100 E / h keeps the penetration about 1 % of the local strain over h.
     mid = 0.5 * (X[edges[:, 0]] + X[edges[:, 1]])
-    near = np.linalg.norm(mid - np.array([centre[0], centre[1], top]), axis=1) < 2.0 * radius
+    near = np.linalg.norm(mid - np.array([x0, y0, top]), axis=1) < 2.0 * radius
     lengths = np.linalg.norm(X[edges[:, 1]] - X[edges[:, 0]], axis=1)
     h = float(np.median(lengths[near])) if near.any() else float(lengths.mean())
     kappa = 100.0 * scene.material.youngs_modulus / h
     # A capsule or blade lies along y (tool x axis turned 90 degrees about z).
     q = [0.0, 0.0, 0.0, 1.0] if shape == "sphere" else [0.0, 0.0, 0.7071067811865476, 0.7071067811865476]
     return Tool(shape, radius, 0.0 if shape == "sphere" else radius * 2, kappa, smoothing=0.05 * h,
-                position=np.array([centre[0], centre[1], top + radius - depth]), orientation=np.array(q))
+                position=np.array([x0, y0, top + radius - depth]), orientation=np.array(q))
 
 
 def hertz_force(scene, radius: float, depth: float) -> float:

@@ -28,6 +28,8 @@ def test_static_cantilever_reports_euler_bernoulli():
     assert result["static_converged"]
     assert result["analytic_tip_deflection_m"] == pytest.approx(0.014715, rel=1e-4)
     assert 0.8 < result["tip_deflection_m"] / result["analytic_tip_deflection_m"] < 1.0
+    assert result["tip_deflection_error"] == pytest.approx(result["tip_deflection_m"] / result["analytic_tip_deflection_m"] - 1)
+    assert isinstance(result["warnings"], list)
 
 
 def test_grid_and_solver_options():

@@ -69,6 +69,7 @@ def test_cli_reports_force_and_hertz_force():
     r = json.loads(out.stdout)
     assert r["static_converged"] and r["hertz_force_n"] == pytest.approx(hertz_force(load_scene("block"), 0.01, 0.0008))
     assert 0.7 < r["force_n"] / r["hertz_force_n"] < 1.6  # 5k tets: coarse, but the right magnitude
+    assert r["force_error"] == pytest.approx(r["force_n"] / r["hertz_force_n"] - 1)
 
 
 @pytest.fixture(scope="module")
