@@ -103,10 +103,13 @@ def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, pr
     if static:
         t0 = time.perf_counter()
         if indenter is not None:
-            # Press in four increments: each Newton solve then starts near its answer.
-
-            for k in range(1, 5):
-                control.set_tools([_replace(indenter, position=indenter.position + np.array([0.0, 0.0, (1 - k / 4) * indent]))])
+            # Press in increments of at most a quarter of the tool radius: pressed at once, a thin blade
+            # pushes surface nodes past its axis and finds another equilibrium; a sphere pressed less
+            # than R / 4 needs one solve (docs/accuracy.md).
+            increments = max(1, math.ceil(4.0 * indent / tool_radius - 1e-9))
+            for k in range(1, increments + 1):
+                lift = (1 - k / increments) * indent
+                control.set_tools([_replace(indenter, position=indenter.position + np.array([0.0, 0.0, lift]))])
                 info = sim.solve_static(state_0, control, tol=1e-9)
         else:
             info = sim.solve_static(state_0, control)
