@@ -52,6 +52,7 @@ from gfem_sim import logs
 from gfem_sim.errors import GfemError
 from gfem_sim.fem.contact import quaternion_to_matrix
 from gfem_sim.haptics.rendering import HapticModel
+from gfem_sim.kernels import prepare_kernels
 import msg_adapters as adapt
 
 
@@ -72,7 +73,7 @@ class GfemNode(Node):
         device = gfem_sim.init(p["device"])
         self.sim = parameters.simulation(p, device)
         scene = self.sim.scene
-        gfem_sim.device.prepare_kernels(device)
+        prepare_kernels(device)
         self.haptic = HapticModel(max_force=p["max_force"])
         self.bounds = self.sim.scene.mesh.bounds
         self.gate = self._pose_gate()

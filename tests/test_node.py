@@ -74,7 +74,7 @@ class Device:
         from sensor_msgs.msg import PointCloud2
         from shape_msgs.msg import Mesh
 
-        from gfem_ros.node import MESH_QOS
+        from gfem_ros.topics import MESH_QOS
 
         self.node = ros.create_node("test_device")
         self.pose_pub = self.node.create_publisher(PoseStamped, "tool/measured_cp", QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))

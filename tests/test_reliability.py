@@ -234,12 +234,13 @@ def test_an_existing_recording_is_never_overwritten(ros, tmp_path):
     assert path.read_bytes() == b"precious"
 
 
-def test_missing_gpu_falls_back_to_cpu_with_a_warning(capsys):
+def test_missing_gpu_falls_back_to_cpu_with_a_warning(caplog):
     import warp as wp
 
     import gfem_sim
 
     if wp.is_cuda_available():
         pytest.skip("this machine has a CUDA device: the fallback cannot be observed")
-    device = gfem_sim.init("cuda")
-    assert device.is_cpu and "using cpu" in capsys.readouterr().err
+    with caplog.at_level("WARNING", logger="gfem"):
+        device = gfem_sim.init("cuda")
+    assert device.is_cpu and any(r.levelname == "WARNING" and "using cpu" in r.getMessage() for r in caplog.records)

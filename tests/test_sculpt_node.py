@@ -18,7 +18,7 @@ def _client_node(ros):
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from visualization_msgs.msg import Marker
 
-    from gfem_ros.node import ANCHOR_QOS
+    from gfem_ros.topics import ANCHOR_QOS
 
     node = ros.create_node("test_sculptor")
     node.anchor_pub = node.create_publisher(Marker, "anchor", ANCHOR_QOS)

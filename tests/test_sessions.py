@@ -139,7 +139,7 @@ def test_a_bag_drives_a_live_node(ros, ros_env):
 
 def test_gfem_run_record_is_viewable_and_replays(tmp_path):
     """`gfem run --record`: the headless run as a session; replay re-runs it and compares."""
-    from gfem_ros.recording.session import replay
+    from gfem_app.replay import replay
     from gfem_app.view import to_rerun
     from gfem_app.cli import run_scene
     from test_viewer import read_rrd
