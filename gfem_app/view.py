@@ -36,7 +36,7 @@ import yaml
 from gfem_ros.recording.reader import read_messages, read_metadata, summary
 import msg_adapters as adapt
 
-log = logging.getLogger("gfem")
+_log = logging.getLogger("gfem")
 
 __all__ = ["TIMELINE", "rerun_loader_main", "to_rerun"]
 
@@ -93,7 +93,7 @@ class _Progress:
         if self.on and time.monotonic() >= self.next:
             self.next += self.every
             pct = 100.0 * done / self.total if self.total else 100.0
-            log.info(f"view: {done}/{self.total} messages ({pct:.0f} %)")
+            _log.info(f"view: {done}/{self.total} messages ({pct:.0f} %)")
 
 
 class _Logger:
@@ -244,7 +244,7 @@ def to_rerun(
     if progress:
         note = " (recording cut short: read up to its last complete chunk)" if info["truncated"] else ""
         skipped = f", {log.skipped_frames} surface frames without matching topology" if log.skipped_frames else ""
-        log.info(f"view: {done}/{total} messages{skipped}{note}")
+        _log.info(f"view: {done}/{total} messages{skipped}{note}")
     return rec
 
 
