@@ -191,7 +191,6 @@ def _pressed(block, depth=0.0015, steps=30):
     """The multigrid solver after `steps` steps with a 1 cm sphere `depth` into the block."""
     scene, model = block
     solver = SolverGalerkinMG(model, grid="50/all")
-    lm = LocalContactSolver(solver)
     tool = indentation_tool(scene, "sphere", 0.01, depth)
     a, b, control = State(model), State(model), Control(model)
     control.set_tools([tool])
