@@ -8,12 +8,10 @@ session records, so a replay applies the same requests at the same steps).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from gfem_sim.fem.fracture import CutEdges
+from gfem_sim.fem.fracture import CutEdges
 
 __all__ = ["Cut", "Pin", "Release", "SetToolMode"]
 
