@@ -1,4 +1,11 @@
-"""The accuracy warnings: cells across a contact patch and across a beam, against the measured limits."""
+"""The README's accuracy examples, run as it writes them, and the accuracy warnings: cells across a
+contact patch and across a beam, against the measured limits (docs/accuracy.md)."""
+
+import json
+from pathlib import Path
+import shlex
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -7,6 +14,8 @@ import gfem_sim.mesh as gm
 from gfem_sim.accuracy import (MIN_BENDING_CELLS, MIN_CONTACT_CELLS, accuracy_warnings, beam_cells_across,
                                contact_cells_across, surface_cell_size)
 from gfem_sim.scene.scene import load_scene
+
+README = Path(__file__).resolve().parents[1] / "README.md"
 
 BOX = """
 name: pad
@@ -63,3 +72,27 @@ def test_bending_warning_below_the_cells_limit(tmp_path, split):
     (warning,) = accuracy_warnings(coarse)
     assert "bending" in warning and f"{split} split" in warning
     assert accuracy_warnings(fine) == []
+
+
+def _readme_example(start: str) -> list[str]:
+    """The arguments of the README's example command line that starts with `start`."""
+    for line in README.read_text().splitlines():
+        if line.startswith(start):
+            return shlex.split(line.split("#")[0])[1:]
+    raise AssertionError(f"README has no example starting {start!r}")
+
+
+@pytest.mark.parametrize("start, error, bound", [
+    # The issue's targets: the cantilever within 5 % of beam theory (measured -3.6 %), the sphere
+    # within 10 % of Hertz (measured +7.2 %; a 10 cm block on a table is not quite a half-space).
+    ("gfem run cantilever --static", "tip_deflection_error", 0.05),
+    ("gfem run block --tool sphere", "force_error", 0.10),
+])
+def test_readme_accuracy_examples_hold(start, error, bound):
+    args = _readme_example(start)
+    out = subprocess.run([sys.executable, "-m", "gfem_app.cli", *args, "--device", "cpu"], capture_output=True, text=True,
+                         timeout=1200)
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert result["static_converged"] and result["warnings"] == [], result
+    assert abs(result[error]) < bound, f"{' '.join(args)}: {error} {100 * result[error]:+.1f} %"

@@ -1,9 +1,10 @@
 """Cantilever under its own weight against Euler-Bernoulli, and convergence under refinement.
 
-Tolerance: Euler-Bernoulli neglects shear; Timoshenko's correction for this beam
-(h/L = 0.1, nu = 0.3) adds about 1 % of deflection, so the converged 3D answer sits slightly
-above q L^4 / 8EI. Linear tetrahedra lock in bending, so coarse meshes are too stiff: the test
-resolution (~20k tets) is the smallest at which the error is inside 10 %.
+Reference: Euler-Bernoulli q L^4 / 8EI. Timoshenko's shear correction would add 1.0 % for this
+beam (h/L = 0.1, nu = 0.3), but the face clamped in all components stiffens it back: an
+independent quadratic-tet solve converges to within 0.1 % of Euler-Bernoulli
+(docs/accuracy.md). Linear tets lock in bending, so coarse meshes come out too stiff; the scene's
+five-tet split at its default 20k tets (7 cells across) measured -3.6 %, hence the 5 % bound.
 """
 
 import numpy as np
@@ -36,9 +37,9 @@ def test_small_deflection(refinement):
     assert m["tip_deflection_m"] / 1.0 < 0.02  # 1.5 % of the length: small deflection holds
 
 
-def test_within_10_percent_of_euler_bernoulli(refinement):
+def test_within_5_percent_of_euler_bernoulli(refinement):
     error, _, _ = refinement[-1]
-    assert abs(error) < 0.10, f"tip deflection {100 * error:+.1f} % off Euler-Bernoulli"
+    assert abs(error) < 0.05, f"tip deflection {100 * error:+.1f} % off Euler-Bernoulli"
 
 
 def test_error_shrinks_under_refinement(refinement):
@@ -46,6 +47,6 @@ def test_error_shrinks_under_refinement(refinement):
     h = np.array([c for _, c, _ in refinement])
     assert np.all(np.diff(errors) < 0), errors
     rate = np.polyfit(np.log(h), np.log(errors), 1)[0]
-    # Linear tets converge at O(h^2) in displacement asymptotically; this pre-asymptotic range
-    # (bending locking still receding) measured 1.3 to 1.6. Demand at least first order.
+    # Linear tets converge at O(h^2) in displacement asymptotically; in this pre-asymptotic range
+    # (bending locking still receding) the Kuhn split measured 1.3 to 1.6. Demand first order.
     assert rate > 1.0, f"fitted convergence rate {rate:.2f}"

@@ -62,19 +62,24 @@ def test_hertz_indentation_within_15_percent_and_better_when_refined(device):
     assert np.mean(np.abs(fine - 1.0)) < np.mean(np.abs(coarse - 1.0)), (fine, coarse)
 
 
-def test_cli_reports_force_and_hertz_force():
+def test_cli_reports_force_hertz_and_a_patch_too_coarse():
+    """The README's Hertz example at 5k tets instead of the block's 30k (which test_accuracy runs):
+    the patch (5.7 mm) spans 2 cells of 2.7 mm, so the run says it cannot be accurate."""
     out = subprocess.run([sys.executable, "-m", "gfem_app.cli", "run", "block", "--tool", "sphere", "--tool-radius", "0.01",
-                          "--indent", "0.0008", "--static", "--json", "--device", "cpu"], capture_output=True, text=True, timeout=900)
+                          "--indent", "0.0008", "--static", "--json", "--device", "cpu", "--resolution", "5000"],
+                         capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr
     r = json.loads(out.stdout)
     assert r["static_converged"] and r["hertz_force_n"] == pytest.approx(hertz_force(load_scene("block"), 0.01, 0.0008))
     assert 0.7 < r["force_n"] / r["hertz_force_n"] < 1.6  # 5k tets: coarse, but the right magnitude
     assert r["force_error"] == pytest.approx(r["force_n"] / r["hertz_force_n"] - 1)
+    (warning,) = r["warnings"]
+    assert "contact patch" in warning and warning in out.stderr
 
 
 @pytest.fixture(scope="module")
 def block(device):
-    scene = load_scene("block")
+    scene = load_scene("block", resolution="5k")
     return scene, scene.build_model(device)
 
 

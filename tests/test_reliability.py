@@ -89,14 +89,22 @@ def test_divergence_check_catches_nan_inf_and_speed(device):
         assert sim._sane(sim.solver, before, after) is sane, name
 
 
-def test_a_diverging_solver_is_rolled_back_and_retaken(device):
-    """Damped Jacobi (theta 1.53 > 4/3 on these elements) with one sweep and two coarse
+def test_a_diverging_solver_is_rolled_back_and_retaken(device, tmp_path):
+    """Damped Jacobi (theta 1.53 > 4/3 on Kuhn-split tets) with one sweep and two coarse
     iterations really diverges under a pressing tool: speeds grow ~2x a step from step 11 and
-    reach 300 m/s by step 23 without the guard (measured)."""
+    reach 300 m/s by step 23 without the guard (measured). On the block's five-tet split the same
+    configuration stays stable (0.2 m/s, measured), so this is the block as it was meshed before
+    (Kuhn split, graded 16x)."""
+    from importlib import resources
+
     import gfem_sim
     from gfem_sim.simulation import Simulation
 
-    scene = gfem_sim.load_scene("block", resolution=1000)
+    kuhn = tmp_path / "block_kuhn.yaml"
+    kuhn.write_text(resources.files("gfem_sim.scenes").joinpath("block.yaml").read_text()
+                    .replace("split: five", "split: kuhn").replace("ratio: 8.0", "ratio: 16.0"))
+    scene = gfem_sim.load_scene(kuhn, resolution=1000)
+    assert scene.mesh_spec["split"] == "kuhn"
     unguarded = Simulation(scene, device, solver_overrides=DIVERGING, dt=0.02, max_speed=np.inf, energy_check_speed=np.inf)
     _press(unguarded, 24)
     assert np.abs(unguarded.state.velocities.numpy()).max() > 50.0, "the configuration must really diverge"

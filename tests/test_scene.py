@@ -13,8 +13,8 @@ from gfem_sim.scene.scene import load_scene
 @pytest.mark.parametrize("name", ["cantilever", "hanging_sphere", "block"])
 def test_builtin_scenes_load_and_scale(name):
     assert name in BUILTIN_SCENES
-    small = load_scene(name)
-    assert 3_000 < small.mesh.tet_count < 7_000  # the 5k default
+    small = load_scene(name, resolution="5k")
+    assert 3_000 < small.mesh.tet_count < 7_000
     assert small.fixed_mask.any() and not small.fixed_mask.all()
     medium = load_scene(name, resolution="35k")
     assert 25_000 < medium.mesh.tet_count < 45_000
