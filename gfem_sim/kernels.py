@@ -9,15 +9,15 @@ import warp as wp
 
 from gfem_sim import simulation
 from gfem_sim.fem import assembly, attachments, contact, elasticity, fracture, plasticity
-from gfem_sim.linalg import linear_solvers, multigrid, smoothers, sparse
-from gfem_sim.solvers import explicit
+from gfem_sim.linalg import dense_cholesky, device_cg, linear_solvers, multigrid, smoothers, sparse
+from gfem_sim.solvers import explicit, implicit
 
 __all__ = ["MODULES", "prepare_kernels"]
 
 log = logging.getLogger("gfem")
 
-MODULES = [elasticity, assembly, sparse, smoothers, multigrid, linear_solvers, contact, fracture, attachments, plasticity,
-           explicit, simulation]
+MODULES = [elasticity, assembly, sparse, smoothers, multigrid, dense_cholesky, linear_solvers, device_cg, contact, fracture,
+           attachments, plasticity, implicit, explicit, simulation]
 """The modules that declare kernels, in the order they are loaded."""
 
 

@@ -80,6 +80,9 @@ CONFIGS = {
     "mg_pcg6_chebyshev2": _mg("MG-PCG to 1e-6, Chebyshev x2", preset="pcg", tolerance=1e-6, pre_sweeps=2, post_sweeps=2),
     "mg_pcg6_coarse_cg": _mg("MG-PCG to 1e-6, coarse CG x20", preset="pcg", tolerance=1e-6, coarse_solver="cg"),
     "mg_pcg6_newton": _mg("MG-PCG to 1e-6, Newton to 1e-6", preset="pcg", tolerance=1e-6, newton_iterations=20, newton_tol=1e-6),
+    # The converged solve on the device, for meshes where the host LU of `direct` is too slow.
+    "mg_pcg_converged": _mg("MG-PCG to 1e-10, Newton to 1e-10", preset="pcg", tolerance=1e-10, max_iterations=1000,
+                            newton_iterations=30, newton_tol=1e-10),
     "pcg10": Config("PCG x10", "pcg", {"name": "pcg", "iterations": 10, "newton_iterations": 1}),
     "pcg50": Config("PCG x50", "pcg", {"name": "pcg", "iterations": 50, "newton_iterations": 1}),
     "pcg200": Config("PCG x200", "pcg", {"name": "pcg", "iterations": 200, "newton_iterations": 1}),

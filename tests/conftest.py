@@ -12,9 +12,14 @@ from gfem_sim import logs
 from gfem_sim.kernels import prepare_kernels
 
 
+#: The device the `device` fixture gives: `cpu` in CI; GFEM_TEST_DEVICE=cuda runs the same
+#: physics tests on the GPU (the GPU job does, on the H100).
+TEST_DEVICE = os.environ.get("GFEM_TEST_DEVICE", "cpu")
+
+
 def pytest_sessionstart(session):
     logs.configure()  # compile progress on the terminal
-    device = gfem_sim.init("cpu")
+    device = gfem_sim.init(TEST_DEVICE)
     capture = session.config.pluginmanager.getplugin("capturemanager")
     if capture is not None:
         with capture.global_and_fixture_disabled():
@@ -25,7 +30,7 @@ def pytest_sessionstart(session):
 
 @pytest.fixture(scope="session")
 def device():
-    return gfem_sim.init("cpu")
+    return gfem_sim.init(TEST_DEVICE)
 
 
 @pytest.fixture

@@ -51,12 +51,14 @@ def test_pcg_converges_to_the_direct_solution_in_iterations_independent_of_the_m
         solver = MultigridPCG(model, GalerkinMultigrid(model, hierarchy, options))
         x = wp.zeros_like(b)
         solver.prepare(A)
+        solver.reset_counts()
         solver.solve(A, b, x)
+        count, converged = solver.counts()
         reference = spsl.spsolve(bsr_to_scipy(A).tocsc(), b.numpy().ravel())
         error = np.linalg.norm(x.numpy().ravel() - reference) / np.linalg.norm(reference)
-        iterations[model.tet_count] = solver.last_iterations
-        print(f"{model.tet_count} tets: {solver.last_iterations} iterations, relative error {error:.1e}")
-        assert solver.last_converged
+        iterations[model.tet_count] = count
+        print(f"{model.tet_count} tets: {count} iterations, relative error {error:.1e}")
+        assert converged
         assert error <= 1e-8
     few, many = (iterations[k] for k in sorted(iterations))
     assert many <= 1.5 * few, iterations
@@ -133,7 +135,8 @@ def test_scene_options_tolerance_and_caps(device):
     model = build_model(m, Material("neohookean", 1.0e5, 0.45, 1000.0), m.vertices[:, 2] < 1e-9, device=device)
     # 4 handles (50 would span this small box's 375 unknowns: exact in two iterations).
     capped = solver_from_config({**PCG, "grid": "4/all", "tolerance": 1e-12, "max_iterations": 2, "newton_iterations": 3}, model)
-    assert isinstance(capped.linear, MultigridPCG) and not capped.linear.capturable  # a host test per iteration
+    # Captured in the step's graph where the coarse Cholesky runs on the device (`cuda`); LAPACK's on `cpu`.
+    assert isinstance(capped.linear, MultigridPCG) and capped.linear.capturable == wp.get_device(device).is_cuda
     a, b = State(model), State(model)
     capped.step(a, b, Control(model), 0.01)
     assert capped.last_newton_iterations == 3

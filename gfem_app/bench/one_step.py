@@ -40,8 +40,10 @@ def _one_step(scenario, solver, start: State, control) -> np.ndarray:
 
 
 def bench_one_step(scenes=("hanging_sphere", "block"), resolution="5k", configs=DEFAULT_CONFIGS, steps=10, device=None,
-                   log=log) -> list[dict]:
-    unknown = [name for name in configs if name not in CONFIGS]
+                   log=log, reference=REFERENCE) -> list[dict]:
+    """reference: the converged solve (`direct`: Newton + sparse LU on the host; `mg_pcg_converged`
+    where the host LU is too slow: Newton to 1e-10 with MG-PCG to 1e-10 on the device)."""
+    unknown = [name for name in (*configs, reference) if name not in CONFIGS]
     if unknown:
         raise GfemError(f"configs {unknown} unknown; allowed: {', '.join(CONFIGS)}")
     dev = init(device)
@@ -50,10 +52,11 @@ def bench_one_step(scenes=("hanging_sphere", "block"), resolution="5k", configs=
     for scene_name in scenes:
         scenario = build_scenario(scene_name, resolution, dev, steps)
         rest = scenario.model.mesh.vertices
-        reference_run = run_trajectory(scenario, make_solver(CONFIGS[REFERENCE], scenario))
+        log(f"{scene_name} {resolution}: reference {reference}")
+        reference_run = run_trajectory(scenario, make_solver(CONFIGS[reference], scenario))
         start, control = reference_run["state"], reference_run["control"]
         control.set_tools(scenario.tools_at(steps + 1))
-        d_ref = _one_step(scenario, make_solver(CONFIGS[REFERENCE], scenario), start, control)
+        d_ref = _one_step(scenario, make_solver(CONFIGS[reference], scenario), start, control)
         for name in configs:
             log(f"{scene_name} {resolution}: {name}")
             solver = make_solver(CONFIGS[name], scenario)
@@ -63,7 +66,7 @@ def bench_one_step(scenes=("hanging_sphere", "block"), resolution="5k", configs=
             errors = trajectory_errors(run["positions"], reference_run["positions"], rest)
             rows.append({
                 "scene": scene_name, "resolution": resolution, "tet_count": scenario.model.tet_count,
-                "config": name, "label": CONFIGS[name].label, "device": device_name(dev),
+                "config": name, "label": CONFIGS[name].label, "device": device_name(dev), "reference": reference,
                 "step_ms": float(np.median(run["times_ms"])) if run["times_ms"] else float("nan"),
                 "one_step_error": float(np.linalg.norm(d - d_ref) / max(np.linalg.norm(d_ref), 1e-300)),
                 "trajectory_error_max": float(errors.max()) if errors.size else float("nan"),
@@ -90,11 +93,12 @@ def add_parser(bsub) -> None:
     s.add_argument("--resolution", default="5k")
     s.add_argument("--configs", default=",".join(DEFAULT_CONFIGS), help="comma separated names from gfem_sim.trajectory.CONFIGS")
     s.add_argument("--steps", type=int, default=10, help="reference steps from rest before the compared step")
+    s.add_argument("--reference", default=REFERENCE, help="the converged solve: direct (host LU) or mg_pcg_converged (device)")
     s.add_argument("--device", default=None)
     add_output_arguments(s)
 
 
 def main(args) -> int:
     rows = compute_quietly(lambda: bench_one_step(args.scenes.split(","), args.resolution, args.configs.split(","), args.steps,
-                                                  args.device, log))
+                                                  args.device, log, args.reference))
     return write_outputs(args, rows, markdown_table(rows))

@@ -4,9 +4,10 @@ Each time the fine matrix A_1 changes (every Newton iteration) `prepare` rebuild
 operators A_{l+1} = U_l^T A_l U_l (eq. 14) through the gather maps of `hierarchy.py` and the
 smoothers' diagonal inverses. `solve` then runs V-cycles: smooth (eq. 5), restrict the residual
 with R = U^T (eq. 9-10), recurse, solve the coarsest level (CG with a fixed iteration count, or a
-dense Cholesky factorisation on the host), prolong the correction (eq. 13), optionally
-post-smooth. Everything but the Cholesky option is device-only, so a step can be captured in a
-CUDA graph.
+dense Cholesky factorisation), prolong the correction (eq. 13), optionally post-smooth. The
+Cholesky factorisation runs on the device on `cuda` (`dense_cholesky.py`) and through LAPACK on
+the CPU (where host and device memory are one and LAPACK is ~5x faster than the tile kernels), so
+on `cuda` a step can be captured in a CUDA graph with either coarse solver.
 
 Vectors on coarse levels hold 12 DOF per handle: vec(T) of its 3x4 affine map, column-major, so
 entry 3c + r is T[r, c].
@@ -24,6 +25,7 @@ import warp.sparse as wps
 from gfem_sim.errors import SolverError
 from gfem_sim.fem.elasticity import free_projection
 from gfem_sim.linalg import sparse as linalg
+from gfem_sim.linalg.dense_cholesky import DeviceCholesky
 from gfem_sim.linalg.hierarchy import Hierarchy
 from gfem_sim.linalg.smoothers import JacobiSmoother, make_smoother
 from gfem_sim.linalg.sparse import mat12d, vec12d
@@ -40,7 +42,8 @@ class MultigridOptions:
     smoother: fine-level smoother, "jacobi" (l1-Jacobi), "damped_jacobi", "gauss_seidel" or "chebyshev".
     pre_sweeps, post_sweeps: fine-level sweeps before restriction / after prolongation.
     coarse_sweeps: block-Jacobi sweeps (pre and post) on intermediate coarse levels.
-    coarse_solver: "cg" (fixed iteration count, device) or "cholesky" (dense, host).
+    coarse_solver: "cg" (fixed iteration count) or "cholesky" (dense, exact; factored on the
+        device on `cuda`, by LAPACK on the CPU).
     coarse_iterations: CG iterations on the coarsest level.
     cycles: V-cycles per linear solve.
     omega: damping of "damped_jacobi" sweeps.
@@ -84,7 +87,8 @@ PAPER = MultigridOptions(smoother="jacobi", pre_sweeps=3, post_sweeps=0, coarse_
 VCYCLE = MultigridOptions(smoother="jacobi", pre_sweeps=2, post_sweeps=2, coarse_solver="cg", coarse_iterations=20)
 #: For accuracy: the symmetric V-cycle preconditions CG, iterated to a relative residual of
 #: 1e-6 (docs/tradeoff.md compares smoothers and tolerances); the coarsest level is factored
-#: exactly, so the preconditioner is linear. Not graph-capturable (a host test per iteration).
+#: exactly, so the preconditioner is linear. Graph-capturable on `cuda` (device Cholesky and
+#: a device-side stop test: `device_cg.py`).
 PCG = MultigridOptions(smoother="chebyshev", pre_sweeps=4, post_sweeps=4, coarse_solver="cholesky", tolerance=1e-6, max_iterations=200)
 PRESETS = {"paper": PAPER, "vcycle": VCYCLE, "pcg": PCG}
 
@@ -263,13 +267,13 @@ class GalerkinMultigrid:
 
     name = "multigrid"
 
-    def __init__(self, model, hierarchy: Hierarchy, options: MultigridOptions = PAPER, chunk: int = 32):
+    def __init__(self, model, hierarchy: Hierarchy, options: MultigridOptions = PAPER, chunk: int = 32,
+                 device_coarse: bool | None = None):
         self.model = model
         self.hierarchy = hierarchy
         self.options = options
         device = model.device
         self.device = device
-        self.capturable = options.coarse_solver == "cg"
         self.fine_smoother = make_smoother(options.smoother, model, options.omega)
         self.r_fine = wp.zeros(model.node_count, dtype=wp.vec3d, device=device)
         self.homogeneous = wp.array(hierarchy.homogeneous, dtype=wp.vec4d, device=device)
@@ -279,6 +283,13 @@ class GalerkinMultigrid:
         coarsest = self.levels[-1]
         if options.coarse_solver == "cg":
             self._cg = linalg.RowParallelCG12(coarsest.count, device, options.coarse_iterations)
+        # device_coarse: factor the coarsest operator on the device (default: on `cuda` only).
+        self._dense = None
+        if options.coarse_solver == "cholesky" and (device.is_cuda if device_coarse is None else device_coarse):
+            coarse = hierarchy.levels[-1]
+            self._dense = DeviceCholesky(coarse.rows, coarse.columns, coarse.count, device)
+        self.capturable = options.coarse_solver == "cg" or self._dense is not None
+        """Whether prepare and solve only launch device work (CUDA-graph safe)."""
 
     # -- per matrix ----------------------------------------------------------------------------
     def prepare(self, A) -> None:
@@ -306,7 +317,9 @@ class GalerkinMultigrid:
                 )
             lvl.smoother.prepare(lvl.A)
             finer_values = lvl.flat_values
-        if self.options.coarse_solver == "cholesky":
+        if self._dense is not None:
+            self._dense.factor(self.levels[-1].A)
+        elif self.options.coarse_solver == "cholesky":
             # Factored once per matrix: a preconditioned CG applies the cycle many times.
             dense = _bsr_to_dense(self.levels[-1].A)
             # Handles whose free nodes do not span 3D make the operator singular (positive
@@ -398,6 +411,9 @@ class GalerkinMultigrid:
         if self.options.coarse_solver == "cg":
             # Preconditioned by the (l1) 12x12 diagonal blocks: the paper's plain CG, block-scaled.
             self._cg.solve(lvl.A, lvl.smoother.dinv, lvl.b, lvl.x)
+            return
+        if self._dense is not None:
+            self._dense.solve(lvl.b, lvl.x)
             return
         solution = scipy.linalg.cho_solve(self._coarse_factor, lvl.b.numpy().ravel())
         lvl.x.assign(solution.reshape(-1, 12))

@@ -4,8 +4,9 @@
     solver.step(state_0, state_1, control, dt); state_0, state_1 = state_1, state_0
 
 `SolverImplicit` assembles (fem/assembly.py) and runs the Newton loop; its subclasses differ in
-the linear solve (linalg/). With a fixed number of Newton iterations and a device-only linear
-solver a step is captured once in a CUDA graph on `cuda` and replayed. `SolverDirect` iterates
+the linear solve (linalg/). With a device-only linear solver a step is captured once in a CUDA
+graph on `cuda` and replayed; Newton's own stop test (`newton_tol`) then runs on the device too
+(`wp.capture_while`, a conditional graph node), so iterating to convergence needs no host. `SolverDirect` iterates
 Newton to convergence with a line search: it is the reference the others are measured against.
 The Galerkin multigrid solver is in solvers/multigrid.py, statics in solvers/statics.py.
 """
@@ -27,11 +28,25 @@ from gfem_sim.state import Control, State
 __all__ = ["SolverDirect", "SolverImplicit", "SolverJacobi", "SolverPCG"]
 
 
+@wp.kernel
+def _max_abs(v: wp.array(dtype=wp.vec3d), out: wp.array(dtype=wp.float64)):
+    i = wp.tid()
+    wp.atomic_max(out, 0, wp.max(wp.max(wp.abs(v[i][0]), wp.abs(v[i][1])), wp.abs(v[i][2])))
+
+
+@wp.kernel
+def _newton_test(max_dv: wp.array(dtype=wp.float64), dt: wp.float64, tol: wp.float64, cap: int, ctl: wp.array(dtype=wp.int32)):
+    """Count an iteration; go on (ctl[0] = 1) while max |dv| dt > tol and the cap allows."""
+    ctl[1] = ctl[1] + 1
+    ctl[0] = wp.where(max_dv[0] * dt > tol and ctl[1] < cap, 1, 0)
+
+
 class SolverImplicit(Solver):
     """Backward Euler (eq. 3 / eq. 8) with `newton_iterations` Newton iterations per step.
 
-    newton_tol: if set, iterate until max |dv| dt <= newton_tol [m] (at most `newton_iterations`);
-        this needs the host, so such steps are not graph-captured.
+    newton_tol: if set, iterate until max |dv| dt <= newton_tol x the body's size (at most
+        `newton_iterations`); tested on the device when the linear solver is capturable (the
+        step stays one graph), on the host otherwise.
     line_search: backtracking on the incremental potential (reference solves).
     project_hessian: True clamps element Hessians to SPD (every Newton direction descends, even
         under inversion); False uses the exact Hessian; "auto" (with line search only) tries the
@@ -55,7 +70,11 @@ class SolverImplicit(Solver):
             raise SolverError(f"newton_iterations is {newton_iterations}; it must be >= 1")
         if project_hessian == "auto" and not line_search:
             raise SolverError("project_hessian='auto' needs line_search=True (it checks descent on the host)")
-        super().__init__(model, use_cuda_graph and linear_solver.capturable and newton_tol is None and not line_search)
+        super().__init__(model, use_cuda_graph and linear_solver.capturable and not line_search)
+        # Newton's stop test on the device: [0] loop flag, [1] iterations of the last step.
+        self._newton_on_device = newton_tol is not None and linear_solver.capturable and not line_search
+        self._newton_ctl = wp.zeros(2, dtype=wp.int32, device=model.device)
+        self._newton_max = wp.zeros(1, dtype=wp.float64, device=model.device)
         self.linear = linear_solver
         self.newton_iterations = newton_iterations
         self.newton_tol = newton_tol
@@ -73,11 +92,6 @@ class SolverImplicit(Solver):
         self.v_k = wp.zeros(n, dtype=wp.vec3d, device=device)
         self.w = wp.zeros(n, dtype=wp.vec3d, device=device)
         self.x_end = wp.zeros(n, dtype=wp.vec3d, device=device)
-        self.last_linear_iterations = None
-        """Iterations of the last step's linear solves, summed over its Newton iterations, for a
-        linear solver that iterates to a tolerance (multigrid `tolerance`); else None."""
-        self.last_linear_converged = True
-        """Whether every linear solve of the last step reached its tolerance."""
 
     def _step(self, state_in, state_out, control, dt):
         model, mat = self.model, self.model.material
@@ -88,11 +102,12 @@ class SolverImplicit(Solver):
         wp.launch(assembly.begin_step, dim=n, inputs=[state_in.velocities, model.fixed, control.fixed_velocity], outputs=[self.v_k], device=device)
         size = model.size
         self._reset_linear_counts()
-        for it in range(self.newton_iterations):
+
+        def newton_iteration(first: bool) -> None:
             wp.launch(
                 assembly.linearization_point,
                 dim=n,
-                inputs=[state_in.positions, self.v_k, dt, mat.rayleigh_beta, int(it == 0)],
+                inputs=[state_in.positions, self.v_k, dt, mat.rayleigh_beta, int(first)],
                 outputs=[self.x_lin, self.w, self.x_end],
                 device=device,
             )
@@ -106,25 +121,51 @@ class SolverImplicit(Solver):
                 self._line_search_velocity(state_in, control, dt)
             else:
                 wp.launch(assembly.update_velocity, dim=n, inputs=[self.dv], outputs=[self.v_k], device=device)
-            self.last_newton_iterations = it + 1
-            if self.newton_tol is not None:
-                if np.abs(self.dv.numpy()).max() * dt <= self.newton_tol * size:
-                    break
+
+        if self._newton_on_device:
+            # The same iterations as the host loop below, the test max |dv| dt <= tol size in a
+            # kernel: the first iteration, then more while the test fails and the cap allows.
+            def tested_iteration(first: bool) -> None:
+                newton_iteration(first)
+                self._newton_max.zero_()
+                wp.launch(_max_abs, dim=n, inputs=[self.dv], outputs=[self._newton_max], device=device)
+                wp.launch(_newton_test, dim=1, inputs=[self._newton_max, dt, self.newton_tol * size, self.newton_iterations],
+                          outputs=[self._newton_ctl], device=device)
+
+            self._newton_ctl.zero_()
+            tested_iteration(True)
+            wp.capture_while(self._newton_ctl, tested_iteration, first=False)
+        else:
+            for it in range(self.newton_iterations):
+                newton_iteration(it == 0)
+                self.last_newton_iterations = it + 1
+                if self.newton_tol is not None:
+                    if np.abs(self.dv.numpy()).max() * dt <= self.newton_tol * size:
+                        break
         wp.launch(assembly.finish_step, dim=n, inputs=[state_in.positions, self.v_k, dt], outputs=[state_out.positions, state_out.velocities], device=device)
 
     def _reset_linear_counts(self) -> None:
-        # A linear solver that iterates to a tolerance reports `last_iterations` and `last_converged`.
-        self.last_linear_iterations = 0 if hasattr(self.linear, "last_converged") else None
-        self.last_linear_converged = True
+        # A linear solver that iterates to a tolerance counts its iterations on the device
+        # (`reset_counts` / `counts`): read after the step, never inside it.
+        if hasattr(self.linear, "reset_counts"):
+            self.linear.reset_counts()
+
+    @property
+    def last_linear_iterations(self) -> int | None:
+        """Iterations of the last step's linear solves, summed over its Newton iterations, for a
+        linear solver that iterates to a tolerance (multigrid `tolerance`); else None."""
+        return self.linear.counts()[0] if hasattr(self.linear, "counts") else None
+
+    @property
+    def last_linear_converged(self) -> bool:
+        """Whether every linear solve of the last step reached its tolerance."""
+        return self.linear.counts()[1] if hasattr(self.linear, "counts") else True
 
     def _linear_solve(self) -> None:
-        """self.dv = (approximately) A^-1 self.b, counting iterations where the solver reports them."""
+        """self.dv = (approximately) A^-1 self.b."""
         self.dv.zero_()
         self.linear.prepare(self.A)
         self.linear.solve(self.A, self.b, self.dv)
-        if self.last_linear_iterations is not None:
-            self.last_linear_iterations += self.linear.last_iterations
-            self.last_linear_converged = self.last_linear_converged and self.linear.last_converged
 
     def _newton_direction(self, assemble) -> None:
         """Assemble and solve A dv = b; with project_hessian="auto", exact Hessian first."""
@@ -162,6 +203,17 @@ class SolverImplicit(Solver):
 
     def _after_replay(self) -> None:
         self.last_newton_iterations = self.newton_iterations
+
+    @property
+    def last_newton_iterations(self) -> int:
+        """Newton iterations of the last step (read from the device where it counts them)."""
+        if getattr(self, "_newton_on_device", False):
+            return int(self._newton_ctl.numpy()[1])
+        return self._newton_host
+
+    @last_newton_iterations.setter
+    def last_newton_iterations(self, value: int) -> None:
+        self._newton_host = value
 
     def assemble_system(self, state: State, control: Control, dt: float) -> None:
         """A and b of a step of length dt [s] linearised at `state` (SPD-projected tangent), for

@@ -28,16 +28,19 @@ class SolverGalerkinMG(SolverImplicit):
     clustering: "geodesic" (the paper's) or "euclidean", the distances handles are sampled and
         assigned by (`hierarchy.build_hierarchy`); euclidean is a contrast that lets one handle
         glue together parts that are close in space but not along the body.
+    device_coarse: factor the coarsest level ("cholesky" coarse solver) with the device kernels
+        instead of LAPACK; None: on `cuda` only (True on `cpu` makes the step capturable there).
     """
 
     name = "multigrid"
 
     def __init__(self, model, grid: str = "50/all", options: MultigridOptions | str = "paper", split_handles: bool = True,
-                 clustering: str = "geodesic", **kwargs):
+                 clustering: str = "geodesic", device_coarse: bool | None = None, **kwargs):
         options = PRESETS[options] if isinstance(options, str) else options
         self.options = options
         self.base_hierarchy = self.hierarchy = build_hierarchy(model.mesh, model.fixed_mask, model.pattern, grid, clustering)
         self.split_handles = split_handles
+        self.device_coarse = device_coarse
         self._damage_seen = 0
         self._version_seen = 0
         self._counter = wp.zeros(1, dtype=wp.int32, device=model.device)
@@ -46,7 +49,7 @@ class SolverGalerkinMG(SolverImplicit):
 
     def _linear_solver(self, model):
         """The paper's fixed V-cycles, or with `options.tolerance` CG preconditioned by one."""
-        multigrid = GalerkinMultigrid(model, self.hierarchy, self.options)
+        multigrid = GalerkinMultigrid(model, self.hierarchy, self.options, device_coarse=self.device_coarse)
         return multigrid if self.options.tolerance is None else MultigridPCG(model, multigrid)
 
     def notify_damage(self, state: State) -> None:

@@ -1,0 +1,166 @@
+"""Dense Cholesky factorisation and solve on the Warp device: the multigrid's exact coarse solve.
+
+The coarsest Galerkin operator is small and dense (50 handles: 600 x 600). Factoring it on the
+host costs a device-to-host copy and a synchronisation every Newton iteration, and keeps the
+step out of a CUDA graph; here it is factored where it lives. One thread block runs a blocked,
+left-looking Cholesky with Warp's tile operations (BLOCK x BLOCK tiles: the diagonal tile by
+`tile_cholesky`, the tiles below it by a triangular solve, each after subtracting the products
+of the tiles already factored), then the forward and backward substitutions the same way. The
+matrix is padded to a multiple of BLOCK with an identity block, so no tile needs a bounds test.
+
+cuSolverDx/cuBLASDx (libmathdx) are turned off for this module: Warp's cooperative fallback
+needs no link-time step, so the kernels precompile for sm_90 on a machine without a GPU, and at
+these sizes the factorisation is a small part of a step (docs/tradeoff.md measures it).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from gfem_sim.errors import SolverError
+
+__all__ = ["BLOCK", "DeviceCholesky"]
+
+wp.set_module_options({"enable_backward": False, "enable_mathdx_gemm": False, "enable_mathdx_solver": False})
+
+BLOCK = wp.constant(32)
+"""Tile edge: 32 x 32 float64 tiles (8 KiB each) keep a few in shared memory at once."""
+_THREADS = 128
+
+
+@wp.kernel
+def _bsr_to_dense(
+    rows: wp.array(dtype=wp.int32),
+    columns: wp.array(dtype=wp.int32),
+    values: wp.array3d(dtype=wp.float64),
+    dense: wp.array2d(dtype=wp.float64),
+    diag_max: wp.array(dtype=wp.float64),
+):
+    """dense[12 r + a, 12 c + b] = block k's (a, b) entry; the largest diagonal entry into diag_max."""
+    tid = wp.tid()
+    k = tid // 144
+    a = (tid % 144) // 12
+    b = tid % 12
+    value = values[k, a, b]
+    dense[12 * rows[k] + a, 12 * columns[k] + b] = value
+    if rows[k] == columns[k] and a == b:
+        wp.atomic_max(diag_max, 0, wp.abs(value))
+
+
+@wp.kernel
+def _shift_and_pad(n: int, relative_shift: wp.float64, diag_max: wp.array(dtype=wp.float64), dense: wp.array2d(dtype=wp.float64)):
+    """Diagonal + relative_shift * max |diagonal| on the n real rows; identity on the padding."""
+    i = wp.tid()
+    if i < n:
+        dense[i, i] = dense[i, i] + relative_shift * wp.max(diag_max[0], wp.float64(1.0e-300))
+    else:
+        dense[i, i] = wp.float64(1.0)
+
+
+@wp.kernel
+def _factor(A: wp.array2d(dtype=wp.float64), L: wp.array2d(dtype=wp.float64)):
+    """L L^T = A (lower triangle of A read), A padded to a multiple of BLOCK; one thread block."""
+    _i, _lane = wp.tid()
+    n = A.shape[0]
+    for k in range(0, n, BLOCK):
+        diag = wp.tile_load(A, shape=(BLOCK, BLOCK), offset=(k, k), storage="shared")
+        for j in range(0, k, BLOCK):
+            l_kj = wp.tile_load(L, shape=(BLOCK, BLOCK), offset=(k, j))
+            wp.tile_matmul(l_kj, wp.tile_transpose(l_kj), diag, alpha=wp.float64(-1.0))
+        l_kk = wp.tile_cholesky(diag)
+        wp.tile_store(L, l_kk, offset=(k, k))
+        for i in range(k + BLOCK, n, BLOCK):
+            below = wp.tile_load(A, shape=(BLOCK, BLOCK), offset=(i, k), storage="shared")
+            for j in range(0, k, BLOCK):
+                l_ij = wp.tile_load(L, shape=(BLOCK, BLOCK), offset=(i, j))
+                l_kj = wp.tile_load(L, shape=(BLOCK, BLOCK), offset=(k, j))
+                wp.tile_matmul(l_ij, wp.tile_transpose(l_kj), below, alpha=wp.float64(-1.0))
+            # L_ik = A_ik L_kk^-T, i.e. L_kk L_ik^T = A_ik^T
+            t = wp.tile_transpose(below)
+            wp.tile_lower_solve_inplace(l_kk, t)
+            wp.tile_store(L, wp.tile_transpose(t), offset=(i, k))
+
+
+@wp.kernel
+def _solve(L: wp.array2d(dtype=wp.float64), b: wp.array2d(dtype=wp.float64), y: wp.array2d(dtype=wp.float64),
+           x: wp.array2d(dtype=wp.float64)):
+    """x = (L L^T)^-1 b for (n, 1) columns: L y = b, then L^T x = y; one thread block."""
+    _i, _lane = wp.tid()
+    n = L.shape[0]
+    for i in range(0, n, BLOCK):
+        rhs = wp.tile_load(b, shape=(BLOCK, 1), offset=(i, 0), storage="shared")
+        for j in range(0, i, BLOCK):
+            wp.tile_matmul(wp.tile_load(L, shape=(BLOCK, BLOCK), offset=(i, j)), wp.tile_load(y, shape=(BLOCK, 1), offset=(j, 0)),
+                           rhs, alpha=wp.float64(-1.0))
+        wp.tile_lower_solve_inplace(wp.tile_load(L, shape=(BLOCK, BLOCK), offset=(i, i)), rhs)
+        wp.tile_store(y, rhs, offset=(i, 0))
+    for i in range(n - BLOCK, -1, -BLOCK):
+        rhs = wp.tile_load(y, shape=(BLOCK, 1), offset=(i, 0), storage="shared")
+        for j in range(i + BLOCK, n, BLOCK):
+            l_ji = wp.tile_load(L, shape=(BLOCK, BLOCK), offset=(j, i))
+            wp.tile_matmul(wp.tile_transpose(l_ji), wp.tile_load(x, shape=(BLOCK, 1), offset=(j, 0)), rhs, alpha=wp.float64(-1.0))
+        wp.tile_upper_solve_inplace(wp.tile_transpose(wp.tile_load(L, shape=(BLOCK, BLOCK), offset=(i, i))), rhs)
+        wp.tile_store(x, rhs, offset=(i, 0))
+
+
+@wp.kernel
+def _gather_rhs(b: wp.array2d(dtype=wp.float64), column: wp.array2d(dtype=wp.float64)):
+    i, k = wp.tid()
+    column[12 * i + k, 0] = b[i, k]
+
+
+@wp.kernel
+def _scatter_solution(column: wp.array2d(dtype=wp.float64), x: wp.array2d(dtype=wp.float64)):
+    i, k = wp.tid()
+    x[i, k] = column[12 * i + k, 0]
+
+
+class DeviceCholesky:
+    """Exact solves with a BSR matrix of 12x12 blocks, factored densely on its device.
+
+        chol = DeviceCholesky(rows, columns, count, device)
+        chol.factor(A)          # A: warp.sparse BsrMatrix (count x count blocks of 12x12)
+        chol.solve(b, x)        # b, x: (count,) vec12d
+
+    Both only launch kernels (CUDA-graph safe). `relative_shift` adds that fraction of the largest
+    diagonal entry to the diagonal: handles whose free nodes do not span 3D leave the Galerkin
+    operator semi-definite along affine maps U sends to zero; the shift keeps the factorisation
+    defined and changes nothing that reaches the fine mesh.
+    """
+
+    def __init__(self, rows: np.ndarray, columns: np.ndarray, count: int, device, relative_shift: float = 1e-12):
+        if count < 1:
+            raise SolverError(f"a dense Cholesky needs at least one block row, got {count}")
+        self.count, self.device = int(count), device
+        self.size = 12 * self.count
+        """Rows of the matrix (12 per handle); `padded` rounds them up to a multiple of BLOCK."""
+        self.padded = -(-self.size // BLOCK) * BLOCK
+        self.relative_shift = float(relative_shift)
+        self._rows = wp.array(np.asarray(rows, dtype=np.int32), dtype=wp.int32, device=device)
+        self._columns = wp.array(np.asarray(columns, dtype=np.int32), dtype=wp.int32, device=device)
+        self.dense = wp.zeros((self.padded, self.padded), dtype=wp.float64, device=device)
+        """The shifted, padded matrix of the last `factor`."""
+        self.L = wp.zeros_like(self.dense)
+        """Its lower Cholesky factor (upper triangle zero)."""
+        self._diag_max = wp.zeros(1, dtype=wp.float64, device=device)
+        self._b = wp.zeros((self.padded, 1), dtype=wp.float64, device=device)
+        self._y = wp.zeros_like(self._b)
+        self._x = wp.zeros_like(self._b)
+
+    def factor(self, A) -> None:
+        """Factor the BSR matrix A (its pattern: the rows and columns given at construction)."""
+        nnz = self._rows.shape[0]
+        self.dense.zero_()
+        self.L.zero_()
+        self._diag_max.zero_()
+        wp.launch(_bsr_to_dense, dim=nnz * 144, inputs=[self._rows, self._columns, A.values.view(wp.float64)],
+                  outputs=[self.dense, self._diag_max], device=self.device)
+        wp.launch(_shift_and_pad, dim=self.padded, inputs=[self.size, self.relative_shift, self._diag_max], outputs=[self.dense], device=self.device)
+        wp.launch_tiled(_factor, dim=[1], inputs=[self.dense], outputs=[self.L], block_dim=_THREADS, device=self.device)
+
+    def solve(self, b, x) -> None:
+        """x = A^-1 b with the last factorisation; b, x: (count,) vec12d (padding rows stay zero)."""
+        wp.launch(_gather_rhs, dim=(self.count, 12), inputs=[b.view(wp.float64)], outputs=[self._b], device=self.device)
+        wp.launch_tiled(_solve, dim=[1], inputs=[self.L, self._b, self._y], outputs=[self._x], block_dim=_THREADS, device=self.device)
+        wp.launch(_scatter_solution, dim=(self.count, 12), inputs=[self._x], outputs=[x.view(wp.float64)], device=self.device)
