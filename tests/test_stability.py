@@ -109,3 +109,30 @@ def test_the_command_line_writes_json_csv_and_png(tmp_path):
     assert [(r["method"], r["case"], r["passed"]) for r in rows] == [("explicit", "stiff", False)]
     assert (tmp_path / "m.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "explicit" in (tmp_path / "m.csv").read_text() and "**FAIL**" in (tmp_path / "m.md").read_text()
+
+
+class _Brake:
+    """A solver that holds motion back without any instability: the converged step, then every
+    velocity scaled by 0.9 (a free body falls short of the free fall)."""
+
+    def __init__(self, model):
+        self.inner = solver_from_config(stability.METHODS["direct"], model)
+        self.name = "brake"
+
+    def step(self, a, b, control, dt):
+        self.inner.step(a, b, control, dt)
+        b.velocities.assign(0.9 * b.velocities.numpy())
+
+
+def test_a_free_piece_held_back_fails_and_the_converged_solve_falls_freely(setups):
+    """The free-fall criterion: the converged solve falls (n + 1) / n g t^2 / 2 (to 1e-6) in both
+    free cases and passes; the brake above, stable in every other sense, fails on the fragment."""
+    for name in ("fragment", "free_stiff"):
+        row = stability.run_case(setups[name], "direct")
+        assert row["passed"], row
+        assert row["fragment_drop_ratio"] == pytest.approx(row["free_fall_ratio"], rel=1e-6)
+    setup = setups["fragment"]
+    row = stability.run_case(setup, _Brake(setup.model))
+    assert not row["passed"] and row["failure"] == "free_fall", row
+    assert row["max_speed_m_s"] < stability.MAX_SPEED and row["energy_ratio"] < 0.0
+    assert stability.cell_text(row) == ("FAIL", f"drop {row['fragment_drop_ratio']:.3f} of {row['free_fall_ratio']:.3f} x g t^2/2")

@@ -15,9 +15,11 @@ its x = min face (a wall) and sagging under gravity from rest, stepped at dt = 1
                   element, per step) and leaves after 15 steps; 25 steps
     broken_edges  25 % of the edges damaged at random (seeded)
     fragment      every edge crossing the plane x = 8 mm damaged: the outer third falls free
+    free_stiff    no wall, E = 100 MPa, nu = 0.49, dt = 1/30 s, 10 steps: the whole body falls free
 
-Methods (`METHODS`): the default configuration (Galerkin multigrid, the scenes' "paper" preset,
-grid 50/all, 1 Newton iteration), the "vcycle" preset, the converged reference (Newton + direct
+Methods (`METHODS`): the paper's configuration (Galerkin multigrid, the "paper" preset, grid
+50/all, 1 Newton iteration), the "vcycle" preset, the "pcg" preset (CG to 1e-6 preconditioned
+by the V-cycle), the converged reference (Newton + direct
 solve + line search), PCG at 10 iterations, Jacobi only (20 sweeps), all backward Euler; and
 explicit symplectic Euler at the case's dt (1 substep: dt / dt_crit = 5.2 on the base, so it is
 expected to fail everywhere) and with 10 substeps (1 ms, the haptic rate: 0.52 dt_crit on the
@@ -38,7 +40,13 @@ A run fails on (the first three checked after every step; the run stops at the f
                put in;
   inverted     intact tets (no damaged edge) with det F <= 0 at the end of the run. A tet with a
                broken edge has lost stiffness (graph-based FEM's zeta energy is blind to
-               reflection), so it may fold legitimately and is not counted.
+               reflection), so it may fold legitimately and is not counted;
+  free_fall    (fragment and free_stiff) the free piece's mean drop differs from the free fall
+               of the time integrator by more than 1 % (FREE_FALL_TOLERANCE): backward and
+               symplectic Euler both fall (n + 1) / n g t^2 / 2 in n steps (substeps for the
+               explicit one), exactly, so a solver
+               that holds a free body back (a linear solve that does not converge its rigid
+               translation) fails, though nothing blew up.
 
 Measured per run: max speed, energy ratio, inverted tets (and min det F) at the start and end,
 volume change (of the intact tets), fragment drop over g t^2 / 2 (fragment case; both Euler schemes fall
@@ -74,6 +82,7 @@ DEFAULT_METHOD = "multigrid"
 METHODS = {
     "multigrid": {"name": "multigrid", "grid": "50/all", "preset": "paper", "newton_iterations": 1},
     "multigrid_vcycle": {"name": "multigrid", "grid": "50/all", "preset": "vcycle", "newton_iterations": 1},
+    "multigrid_pcg": {"name": "multigrid", "grid": "50/all", "preset": "pcg", "newton_iterations": 1},
     "direct": {"name": "direct"},
     "pcg": {"name": "pcg", "iterations": 10, "newton_iterations": 1},
     "jacobi": {"name": "jacobi", "sweeps": 20, "newton_iterations": 1},
@@ -81,6 +90,9 @@ METHODS = {
     "explicit_x10": {"name": "explicit", "substeps": 10},
 }
 """Method name -> solver configuration (a scene's `solver:` mapping)."""
+
+FREE_FALL_TOLERANCE = 0.01
+"""Relative deviation from the integrator's free fall that fails a run (the fragment cases)."""
 
 MAX_SPEED = trajectory.MAX_SPEED
 """[m/s] a node faster than this has blown up (see the module docstring)."""
@@ -108,6 +120,8 @@ class StressCase:
     broken_fraction: float = 0.0
     cut_x: float | None = None
     """[m] damage every edge crossing the plane x = cut_x."""
+    clamped: bool = True
+    """False: no wall, the whole body is the free piece."""
 
 
 CASES = {c.name: c for c in (
@@ -119,6 +133,8 @@ CASES = {c.name: c for c in (
     StressCase("fast_tool", "sphere ploughing at 1 m/s", "speed", steps=25, tool_speed=1.0),
     StressCase("broken_edges", "25 % of edges broken", "energy", broken_fraction=0.25),
     StressCase("fragment", "outer third cut off, falls", "drop", cut_x=0.008),
+    StressCase("free_stiff", "unclamped, E = 100 MPa, nu = 0.49, dt = 1/30 s", "drop", dt=1.0 / 30.0, steps=10,
+               material={"youngs_modulus": 1.0e8, "poisson_ratio": 0.49}, clamped=False),
 )}
 """The stress cases, in map order."""
 
@@ -150,6 +166,8 @@ def build_case(case: StressCase, device) -> CaseSetup:
     mesh = base_mesh()
     material = Material(**{**BASE_MATERIAL, **case.material})
     wall = mesh.vertices[:, 0] <= mesh.bounds[0, 0] + 1e-9
+    if not case.clamped:
+        wall[:] = False
     model = build_model(mesh, material, wall, (0.0, 0.0, -9.81), device=device)
     rng = np.random.default_rng(0)
     positions = mesh.vertices.copy()
@@ -167,6 +185,8 @@ def build_case(case: StressCase, device) -> CaseSetup:
     if damage.any():
         initial.damage.assign(damage)
         initial.damage_version += 1  # as a cut does: the multigrid re-splits its handles
+    if not case.clamped:
+        fragment = np.ones(model.node_count, bool)
     setup = CaseSetup(case, model, initial, fragment=fragment)
     setup.inverted_start = inverted_tets(mesh, positions, damage)[0]
     if case.tool_speed:
@@ -265,6 +285,11 @@ def run_case(setup: CaseSetup, method, steps: int | None = None) -> dict:
     inverted, min_det = inverted_tets(model.mesh, x, damage) if finished else (None, None)
     if finished and inverted:
         failure = "inverted"
+    drop = _fragment_drop(setup, x, k * case.dt) if finished and setup.fragment is not None and k else None
+    n = k * (getattr(solver, "substeps", None) or 1)  # time steps taken: an explicit substep is one
+    free_fall = (n + 1) / n if k else None
+    if failure is None and drop is not None and abs(drop / free_fall - 1.0) > FREE_FALL_TOLERANCE:
+        failure = "free_fall"
     return _finite_or_none({
         "method": method if isinstance(method, str) else getattr(solver, "name", "custom"),
         "case": case.name,
@@ -282,7 +307,8 @@ def run_case(setup: CaseSetup, method, steps: int | None = None) -> dict:
         "inverted_end": inverted,
         "min_det_f_end": min_det,
         "volume_change": _volume_change(model.mesh, x, damage) if finished else None,
-        "fragment_drop_ratio": _fragment_drop(setup, x, k * case.dt) if finished and setup.fragment is not None and k else None,
+        "fragment_drop_ratio": drop,
+        "free_fall_ratio": None if drop is None else free_fall,
         "solver_setup_s": setup_s,
         "wall_s": wall_s,
         "ms_per_step": 1e3 * wall_s / max(k, 1),
@@ -413,6 +439,8 @@ def cell_text(row: dict) -> tuple[str, str]:
     if failure == "speed":
         speed = row["max_speed_m_s"]
         return "FAIL", f"v {'overflow' if speed is None else f'{speed:.2g} m/s'}, step {step}"
+    if failure == "free_fall":
+        return "FAIL", f"drop {row['fragment_drop_ratio']:.3f} of {row['free_fall_ratio']:.3f} x g t^2/2"
     if failure == "energy":
         ratio = row["energy_ratio"]
         return "FAIL", f"energy {'overflow' if ratio is None else f'x{ratio:.2g}'}, step {step}"
