@@ -7,6 +7,8 @@ gfem:
     device: cpu  # read-only
     grid: ''  # read-only
     newton_iterations: 2  # read-only
+    solver_preset: ''  # read-only
+    tolerance: 0.0  # read-only
     contact_smoothing: 0.5  # read-only
     rate_hz: 100.0
     haptic_rate_hz: 1000.0

@@ -37,6 +37,10 @@ SPECS = [
     Spec("device", "cpu", "Warp device: cpu, cuda or cuda:N (cuda falls back to cpu with a warning)", read_only=True),
     Spec("grid", "", "multigrid grid setup, coarse to fine, e.g. 50/1000/all ('' = the scene's)", read_only=True),
     Spec("newton_iterations", 2, "Newton iterations per step (each one multigrid solve)", (1, 20), read_only=True),
+    Spec("solver_preset", "", "multigrid preset: paper, vcycle or pcg ('' = the scene's)", read_only=True,
+         choices=("", "paper", "vcycle", "pcg")),
+    Spec("tolerance", 0.0, "multigrid: CG preconditioned by the V-cycle to this relative residual (0 = the preset's)",
+         (0.0, 0.5), read_only=True),
     Spec("contact_smoothing", 0.5, "contact stiffness ramps in over this many element sizes", (0.01, 5.0), read_only=True),
     Spec("rate_hz", 100.0, "simulation steps per second; dt = 1 / rate_hz (real time)", (1.0, 2000.0)),
     Spec("haptic_rate_hz", 1000.0, "tool/contact_wrench rate, from the local contact model", (10.0, 5000.0)),
@@ -115,7 +119,8 @@ def simulation(params: dict, device):
         scene = replace(scene, material=MATERIAL_PRESETS[p["material"]])
     return Simulation(
         scene, device, tool=device_tool(scene, p["tool_shape"], p["tool_radius"], p["contact_smoothing"]),
-        solver_overrides={"grid": p["grid"] or None, "newton_iterations": p["newton_iterations"]},
+        solver_overrides={"grid": p["grid"] or None, "newton_iterations": p["newton_iterations"],
+                          "preset": p.get("solver_preset") or None, "tolerance": p.get("tolerance") or None},
         cut_direction=p["cut_direction"], cut_depth=p["cut_depth"], stiffness_every=p["stiffness_every"],
         dt=1.0 / p["rate_hz"], anchor_stiffness=p.get("anchor_stiffness", 100.0),
         brush_reach=p.get("brush_reach") or None,

@@ -278,3 +278,17 @@ def test_config_file_lists_every_parameter_with_its_default():
     with open("config/gfem.yaml") as fh:
         values = yaml.safe_load(fh)["gfem"]["ros__parameters"]
     assert values == {s.name: s.default for s in SPECS}
+
+
+def test_solver_preset_and_tolerance_parameters_choose_the_accurate_solve(device):
+    """`solver_preset: pcg` with a `tolerance` gives the node CG preconditioned by the V-cycle to
+    that residual; the defaults ('' and 0) keep the scene's own solver."""
+    from gfem_ros.parameters import SPECS, simulation
+    from gfem_sim.linalg.mg_pcg import MultigridPCG
+    from gfem_sim.linalg.multigrid import GalerkinMultigrid
+
+    params = {**{s.name: s.default for s in SPECS}, "resolution": 1000}
+    default = simulation(params, device)
+    assert isinstance(default.solver.linear, GalerkinMultigrid)
+    accurate = simulation({**params, "solver_preset": "pcg", "tolerance": 1e-4}, device)
+    assert isinstance(accurate.solver.linear, MultigridPCG) and accurate.solver.linear.cg.tol == 1e-4
