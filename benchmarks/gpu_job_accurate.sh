@@ -2,7 +2,8 @@
 # Issue 16 on the GPU: the captured accurate step (device Cholesky + device stop tests) checked
 # against the CPU and timed at 35k and 160k tets against the paper's cycle and block-Jacobi PCG,
 # every row measured against the converged solve in the same run. PART selects a piece (one
-# device call each, <= 10 min): "tests", "scale35", "scale160".
+# device call each, <= 10 min): "tests", "scale35", "scale160". The interactive step (palpate,
+# cut, tear; node defaults) runs with the paper preset and with the pcg preset at 35k.
 set -u
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-out}
@@ -20,7 +21,11 @@ case "$PART" in
   scale35)
     timeout 280 python3 -m gfem_app.bench onestep --scenes hanging_sphere --resolution 35k --configs "$CONFIGS" --steps 10 \
       --reference mg_pcg_converged --device cuda --out "$OUT/onestep_35k_gpu.json" 2>&1 | grep -v "^Module" | tail -n 12
-    timeout 250 python3 -m gfem_app.bench onestep --scenes block --resolution 35k --configs mg,mg_pcg4,mg_pcg6,mg_pcg6_newton,pcg50 --steps 10 \
+    for preset in paper pcg; do
+      timeout 100 python3 -m gfem_app.bench interactive --resolution 35k --preset $preset --device cuda \
+        --out "$OUT/interactive_35k_${preset}_gpu.json" 2>&1 | grep -v "^Module" | tail -n 6
+    done
+    timeout 200 python3 -m gfem_app.bench onestep --scenes block --resolution 35k --configs mg,mg_pcg4,mg_pcg6,mg_pcg6_newton,pcg50 --steps 10 \
       --reference mg_pcg_converged --device cuda --out "$OUT/onestep_block35k_gpu.json" 2>&1 | grep -v "^Module" | tail -n 10
     ;;
   scale160)

@@ -56,3 +56,18 @@ def test_a_bad_configuration_is_refused_by_name():
     out = subprocess.run([sys.executable, "-m", "gfem_app.cli", "bench", "tradeoff", "--configs", "mg,nope", "--device", "cpu"],
                          capture_output=True, text=True, timeout=300)
     assert out.returncode != 0 and "nope" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_bench_interactive_times_every_step_and_marks_the_cuts(tmp_path):
+    """The cut scenario on a 1k block: the two cut lines change the topology (each once), the
+    timeline has one row per step after the warm-up, and the summary is computed from it."""
+    out = _gfem("bench", "interactive", "--scenarios", "cut", "--resolution", "1000", "--device", "cpu", "--json",
+                "--out", str(tmp_path / "i.json"), "--png", str(tmp_path / "i.png"), "--markdown", str(tmp_path / "i.md"))
+    (row,) = json.loads(out.stdout)
+    assert [row] == json.loads((tmp_path / "i.json").read_text())
+    steps = [s["step_ms"] for s in row["timeline"]]
+    assert row["steps"] == len(steps) == 100  # 2 s at the node's 50 Hz
+    assert row["step_ms_median"] == pytest.approx(sorted(steps)[49] / 2 + sorted(steps)[50] / 2)
+    assert row["step_ms_max"] == max(steps) and row["steps_over_2x_median"] == sum(s > 2 * row["step_ms_median"] for s in steps)
+    assert row["topology_changes"] == 2 and row["damaged_edges_end"] > 0
+    assert (tmp_path / "i.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and "cut" in (tmp_path / "i.md").read_text()

@@ -1,9 +1,10 @@
-"""`gfem bench ...`: step, wrench, fracture, tradeoff (speed against accuracy, with peers), onestep and stability."""
+"""`gfem bench ...`: step, wrench, fracture, tradeoff (speed against accuracy, with peers), onestep, interactive and stability."""
 
 from __future__ import annotations
 
 from gfem_app.bench.common import add_output_arguments, compute_quietly, log, write_outputs
 from gfem_app.bench.fracture import bench_fracture, fracture_markdown
+from gfem_app.bench.interactive import add_parser as add_interactive_parser, main as interactive_main
 from gfem_app.bench.one_step import add_parser as add_one_step_parser, main as one_step_main
 from gfem_app.bench.stability import add_parser as add_stability_parser, main as stability_main
 from gfem_app.bench.step import bench_step, markdown_table
@@ -49,6 +50,7 @@ def add_parser(sub) -> None:
     add_tradeoff_parser(bsub)
 
     add_one_step_parser(bsub)
+    add_interactive_parser(bsub)
 
 
 
@@ -56,6 +58,8 @@ def add_parser(sub) -> None:
 def main(args) -> int:
     if args.bench == "stability":
         return stability_main(args)
+    if args.bench == "interactive":
+        return interactive_main(args)
     if args.bench == "tradeoff":
         return tradeoff_main(args)
     if args.bench == "onestep":
