@@ -63,7 +63,7 @@ def test_device_cholesky_of_a_galerkin_operator_equals_lapack(device):
     model = load_scene("hanging_sphere", resolution=2000).build_model(device=device)
     A, _ = _first_newton_system(model)
     hierarchy = build_hierarchy(model.mesh, model.fixed_mask, model.pattern, "50/all")
-    multigrid = GalerkinMultigrid(model, hierarchy, PRESETS["pcg"], device_coarse=True)
+    multigrid = GalerkinMultigrid(model, hierarchy, PRESETS["pcg"])
     multigrid.prepare(A)
     coarse = multigrid.levels[-1]
     dense = _bsr_to_dense(coarse.A)
@@ -81,7 +81,7 @@ def newton_system(device):
     A, b = _first_newton_system(model)
     hierarchy = build_hierarchy(model.mesh, model.fixed_mask, model.pattern, "50/all")
     options = replace(PRESETS["pcg"], tolerance=1e-8)
-    return model, A, b, GalerkinMultigrid(model, hierarchy, options, device_coarse=True)
+    return model, A, b, GalerkinMultigrid(model, hierarchy, options)
 
 
 def test_device_loop_gives_the_host_loops_iterates(newton_system):
@@ -158,7 +158,7 @@ def test_newton_on_the_device_takes_the_host_loops_steps(device):
     model, control = _pressed_block(device)
     runs = []
     for on_device in (False, True):
-        solver = SolverGalerkinMG(model, grid="50/all", options="pcg", device_coarse=True, newton_iterations=8, newton_tol=1e-7)
+        solver = SolverGalerkinMG(model, grid="50/all", options="pcg", newton_iterations=8, newton_tol=1e-7)
         solver._newton_on_device = on_device
         a, b = State(model), State(model)
         counts = []
@@ -180,7 +180,7 @@ def test_the_whole_step_captured_with_both_loops_replays_as_stepped(device):
     model, control = _pressed_block(device)
     results = []
     for captured in (False, True):
-        solver = SolverGalerkinMG(model, grid="50/all", options="pcg", device_coarse=True, newton_iterations=8, newton_tol=1e-7,
+        solver = SolverGalerkinMG(model, grid="50/all", options="pcg", newton_iterations=8, newton_tol=1e-7,
                                   use_cuda_graph=False)
         start, end = State(model), State(model)
         solver.step(State(model), start, control, 0.01)  # a pressed start

@@ -135,8 +135,7 @@ def test_scene_options_tolerance_and_caps(device):
     model = build_model(m, Material("neohookean", 1.0e5, 0.45, 1000.0), m.vertices[:, 2] < 1e-9, device=device)
     # 4 handles (50 would span this small box's 375 unknowns: exact in two iterations).
     capped = solver_from_config({**PCG, "grid": "4/all", "tolerance": 1e-12, "max_iterations": 2, "newton_iterations": 3}, model)
-    # Captured in the step's graph where the coarse Cholesky runs on the device (`cuda`); LAPACK's on `cpu`.
-    assert isinstance(capped.linear, MultigridPCG) and capped.linear.capturable == wp.get_device(device).is_cuda
+    assert isinstance(capped.linear, MultigridPCG) and capped.linear.capturable  # device Cholesky, device stop test
     a, b = State(model), State(model)
     capped.step(a, b, Control(model), 0.01)
     assert capped.last_newton_iterations == 3

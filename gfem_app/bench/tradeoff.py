@@ -118,7 +118,7 @@ def _finite_or_none(row: dict) -> dict:
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()}
 
 
-def _run_config(scenario, name, config, meter):
+def _run_config(scenario, name, config, meter, is_reference=False):
     """One configuration's trajectory, positions and the measured row (errors filled in later)."""
     t0 = time.perf_counter()
     stepper = make_stepper(config, scenario)
@@ -143,7 +143,8 @@ def _run_config(scenario, name, config, meter):
         "step_ms_p90": float(np.percentile(times, 90)) if times else None,
         "setup_s": setup_s,
         "wall_s": wall_s,
-        "last_newton_iterations": newton if name == REFERENCE else None,
+        "last_newton_iterations": newton if is_reference else None,
+        "is_reference": is_reference,
         "metric": scene_metric(scenario, measure, run["state"], run["control"]) if done else None,
         "mismatch": getattr(stepper, "mismatch", None),
     }
@@ -151,15 +152,19 @@ def _run_config(scenario, name, config, meter):
 
 
 def bench_tradeoff(scene_name="hanging_sphere", resolution="5k", steps=40, configs=None, device=None, dt=None,
-                   depth=0.003, tool_radius=0.01, log=print) -> list[dict]:
+                   depth=0.003, tool_radius=0.01, log=print, reference=REFERENCE) -> list[dict]:
     """Every configuration in `configs` (names from CONFIGS; None: DEFAULT_CONFIGS) on one
-    scene; the reference runs first. Configurations needing an unavailable package (newton) are
+    scene; the reference (`direct`, or `mg_pcg_converged` on the device where the host LU is too
+    slow) runs first. Configurations needing an unavailable package (newton) are
     skipped with a message. Returns one row each, with the Pareto front marked."""
     names = list(DEFAULT_CONFIGS if configs is None else configs)
     for name in names:
         if name not in CONFIGS:
             raise ValueError(f"unknown configuration {name!r}; allowed: {', '.join(CONFIGS)}")
-    names = [REFERENCE] + [n for n in names if n != REFERENCE]
+    if reference not in CONFIGS:
+        raise ValueError(f"unknown reference {reference!r}; allowed: {', '.join(CONFIGS)}")
+    ref_name = reference
+    names = [ref_name] + [n for n in names if n != ref_name]
     names = [n for n in names if _available(CONFIGS[n], log)]
     dev = init(device)
     prepare_kernels(dev)
@@ -171,8 +176,8 @@ def bench_tradeoff(scene_name="hanging_sphere", resolution="5k", steps=40, confi
               "metric_name": scenario.metric, "tool_depth_m": scenario.depth if scenario.tool else None}
     rows, reference = [], None
     for name in names:
-        row, positions = _run_config(scenario, name, CONFIGS[name], meter)
-        if name == REFERENCE:
+        row, positions = _run_config(scenario, name, CONFIGS[name], meter, name == ref_name)
+        if name == ref_name:
             if not row["passed"]:
                 raise RuntimeError(f"the converged reference failed ({row['failure']}): nothing to measure against")
             reference, ref_metric = positions, row["metric"]
@@ -372,7 +377,11 @@ def write_png(rows, path) -> None:
 
 
 def _shown(r: dict, key: str) -> bool:
-    return bool(r["passed"] and r["config"] != REFERENCE and r.get(key))
+    return bool(r["passed"] and not _is_reference(r) and r.get(key))
+
+
+def _is_reference(r: dict) -> bool:
+    return bool(r.get("is_reference", r["config"] == REFERENCE))  # rows written before the flag: `direct`
 
 
 def _panel(ax, rows, key, ylabel) -> None:
@@ -389,7 +398,7 @@ def _panel(ax, rows, key, ylabel) -> None:
                 linewidth=1.0, linestyle="--", zorder=2, label="Pareto front")
         ax.scatter([r["step_ms_median"] for r in front], [r[key] for r in front], s=130, facecolors="none",
                    edgecolors="0.2", linewidths=1.0, zorder=4)
-    ref = next((r for r in rows if r["config"] == REFERENCE), None)
+    ref = next((r for r in rows if _is_reference(r)), None)
     if ref is not None:
         ax.axvline(ref["step_ms_median"], color="black", linewidth=1.2, linestyle=":", zorder=1,
                    label=f"converged reference (error 0): {ref['step_ms_median']:.0f} ms")
@@ -451,6 +460,8 @@ def add_parser(bsub) -> None:
     t.add_argument("--configs", default=",".join(DEFAULT_CONFIGS),
                    help="comma separated (the reference, direct, always runs first), from: " + ", ".join(CONFIGS))
     t.add_argument("--device", default=None, help="cpu or cuda (default: cuda if available)")
+    t.add_argument("--reference", default=REFERENCE,
+                   help="the converged solve: direct (Newton + host LU) or mg_pcg_converged (Newton + MG-PCG to 1e-10, device)")
     t.add_argument("--depth", type=float, default=0.003, help="[m] block: the tool's final depth")
     t.add_argument("--tool-radius", type=float, default=0.01, help="[m] block: the sphere's radius")
     t.add_argument("--table2", action="store_true",
@@ -468,7 +479,8 @@ def main(args) -> int:
                                                     args.device, log))
     else:
         result = compute_quietly(lambda: bench_tradeoff(args.scene, args.resolution, args.steps, args.configs.split(","),
-                                                        args.device, args.dt, args.depth, args.tool_radius, log))
+                                                        args.device, args.dt, args.depth, args.tool_radius, log,
+                                                        args.reference))
     table2 = args.table2 or isinstance(result, dict)  # a Table 2 result read back
     if table2:
         return write_outputs(args, result, table2_markdown(result), csv=False)

@@ -8,6 +8,11 @@ left-looking Cholesky with Warp's tile operations (BLOCK x BLOCK tiles: the diag
 of the tiles already factored), then the forward and backward substitutions the same way. The
 matrix is padded to a multiple of BLOCK with an identity block, so no tile needs a bounds test.
 
+It runs on the CPU as well (Warp's tile operations have a CPU implementation): there it is as
+fast as LAPACK's cho_factor for the 600 x 600 coarse matrix (18 against 17 ms on the 2-core EPYC,
+idle), gives the same result on every x86-64 CPU, and starts no BLAS threads to compete with the
+node's (`benchmarks/dense_cholesky.py`).
+
 cuSolverDx/cuBLASDx (libmathdx) are turned off for this module: Warp's cooperative fallback
 needs no link-time step, so the kernels precompile for sm_90 on a machine without a GPU, and at
 these sizes the factorisation is a small part of a step (docs/tradeoff.md measures it).

@@ -5,9 +5,8 @@ operators A_{l+1} = U_l^T A_l U_l (eq. 14) through the gather maps of `hierarchy
 smoothers' diagonal inverses. `solve` then runs V-cycles: smooth (eq. 5), restrict the residual
 with R = U^T (eq. 9-10), recurse, solve the coarsest level (CG with a fixed iteration count, or a
 dense Cholesky factorisation), prolong the correction (eq. 13), optionally post-smooth. The
-Cholesky factorisation runs on the device on `cuda` (`dense_cholesky.py`) and through LAPACK on
-the CPU (where host and device memory are one and LAPACK is ~5x faster than the tile kernels), so
-on `cuda` a step can be captured in a CUDA graph with either coarse solver.
+Cholesky factorisation runs on the device (`dense_cholesky.py`, on `cpu` and `cuda` alike), so a
+step can be captured in a CUDA graph with either coarse solver.
 
 Vectors on coarse levels hold 12 DOF per handle: vec(T) of its 3x4 affine map, column-major, so
 entry 3c + r is T[r, c].
@@ -42,8 +41,8 @@ class MultigridOptions:
     smoother: fine-level smoother, "jacobi" (l1-Jacobi), "damped_jacobi", "gauss_seidel" or "chebyshev".
     pre_sweeps, post_sweeps: fine-level sweeps before restriction / after prolongation.
     coarse_sweeps: block-Jacobi sweeps (pre and post) on intermediate coarse levels.
-    coarse_solver: "cg" (fixed iteration count) or "cholesky" (dense, exact; factored on the
-        device on `cuda`, by LAPACK on the CPU).
+    coarse_solver: "cg" (fixed iteration count) or "cholesky" (dense, exact, factored on the
+        device).
     coarse_iterations: CG iterations on the coarsest level.
     cycles: V-cycles per linear solve.
     omega: damping of "damped_jacobi" sweeps.
@@ -87,8 +86,8 @@ PAPER = MultigridOptions(smoother="jacobi", pre_sweeps=3, post_sweeps=0, coarse_
 VCYCLE = MultigridOptions(smoother="jacobi", pre_sweeps=2, post_sweeps=2, coarse_solver="cg", coarse_iterations=20)
 #: For accuracy: the symmetric V-cycle preconditions CG, iterated to a relative residual of
 #: 1e-6 (docs/tradeoff.md compares smoothers and tolerances); the coarsest level is factored
-#: exactly, so the preconditioner is linear. Graph-capturable on `cuda` (device Cholesky and
-#: a device-side stop test: `device_cg.py`).
+#: exactly, so the preconditioner is linear. Graph-capturable (device Cholesky and a
+#: device-side stop test: `device_cg.py`).
 PCG = MultigridOptions(smoother="chebyshev", pre_sweeps=4, post_sweeps=4, coarse_solver="cholesky", tolerance=1e-6, max_iterations=200)
 PRESETS = {"paper": PAPER, "vcycle": VCYCLE, "pcg": PCG}
 
@@ -268,7 +267,7 @@ class GalerkinMultigrid:
     name = "multigrid"
 
     def __init__(self, model, hierarchy: Hierarchy, options: MultigridOptions = PAPER, chunk: int = 32,
-                 device_coarse: bool | None = None):
+                 device_coarse: bool = True):
         self.model = model
         self.hierarchy = hierarchy
         self.options = options
@@ -283,9 +282,12 @@ class GalerkinMultigrid:
         coarsest = self.levels[-1]
         if options.coarse_solver == "cg":
             self._cg = linalg.RowParallelCG12(coarsest.count, device, options.coarse_iterations)
-        # device_coarse: factor the coarsest operator on the device (default: on `cuda` only).
+        # device_coarse: factor the coarsest operator with this module's kernels, on every device:
+        # LAPACK on the host (False) needs a copy and a sync on `cuda`, and on the CPU its result
+        # depends on the BLAS kernels the CPU dispatches to, and its threads spin against the
+        # node's own (measured: 17 ms idle, 431 ms with two other jobs on the 2 cores).
         self._dense = None
-        if options.coarse_solver == "cholesky" and (device.is_cuda if device_coarse is None else device_coarse):
+        if options.coarse_solver == "cholesky" and device_coarse:
             coarse = hierarchy.levels[-1]
             self._dense = DeviceCholesky(coarse.rows, coarse.columns, coarse.count, device)
         self.capturable = options.coarse_solver == "cg" or self._dense is not None

@@ -29,13 +29,13 @@ class SolverGalerkinMG(SolverImplicit):
         assigned by (`hierarchy.build_hierarchy`); euclidean is a contrast that lets one handle
         glue together parts that are close in space but not along the body.
     device_coarse: factor the coarsest level ("cholesky" coarse solver) with the device kernels
-        instead of LAPACK; None: on `cuda` only (True on `cpu` makes the step capturable there).
+        (default) or, False, with LAPACK on the host (then the step is not graph-capturable).
     """
 
     name = "multigrid"
 
     def __init__(self, model, grid: str = "50/all", options: MultigridOptions | str = "paper", split_handles: bool = True,
-                 clustering: str = "geodesic", device_coarse: bool | None = None, **kwargs):
+                 clustering: str = "geodesic", device_coarse: bool = True, **kwargs):
         options = PRESETS[options] if isinstance(options, str) else options
         self.options = options
         self.base_hierarchy = self.hierarchy = build_hierarchy(model.mesh, model.fixed_mask, model.pattern, grid, clustering)
