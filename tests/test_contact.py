@@ -399,3 +399,43 @@ def test_node_step_on_cuda_matches_cpu():
     assert touching.sum() >= 10
     for a, b in zip(k_gpu[touching], k_cpu[touching]):
         assert np.linalg.norm(a - b) <= 2 * tol * np.linalg.norm(b)
+
+
+def test_a_held_tool_feels_no_jump_when_the_simulation_lags():
+    """Holding the tool still, successive steps' forces swing (0.31 -> 1.6 -> 0.1 N: a lagging,
+    unconverged simulation, as measured under load): each new model is crossed over to in one
+    step's time, so the force changes per haptic tick by at most 1/10 of the swing (10 ticks per
+    step at 100 Hz / 1 kHz). Without the crossover it jumps by the whole swing."""
+    x = np.array([0.0, 0.0, -0.003])
+    swings = [0.31, 1.6, 0.1, 0.31, 1.2]
+
+    def run(h):
+        forces = []
+        for k, f0 in enumerate(swings):
+            m = _contact_model(x)
+            m.force, m.time = np.array([0.0, 0.0, f0]), 0.01 * k
+            h.update(m)
+            forces += [h.force(x, dt=1e-3)[0][2] for _ in range(10)]
+        return np.array(forces)
+
+    blended = run(HapticModel())
+    largest = max(abs(b - a) for a, b in zip(swings, swings[1:]))
+    assert np.abs(np.diff(blended)).max() <= largest / 10 + 1e-12
+    assert blended[-1] == pytest.approx(swings[-1])  # it gets there within the step
+    assert np.abs(np.diff(run(HapticModel(blend_time=0.0)))).max() == pytest.approx(largest)
+
+
+def test_a_stale_model_fades_and_a_new_one_ramps_in():
+    """No new model for longer than stale_time (the simulation stalled): the held force fades to
+    zero over fade_time, never jumping; when models come again the force ramps back in."""
+    x = np.array([0.0, 0.0, -0.003])
+    h = HapticModel(stale_time=0.1, fade_time=0.05)
+    h.update(_contact_model(x))
+    f0 = h.force(x)[0][2]
+    forces = np.array([h.force(x, dt=1e-3)[0][2] for _ in range(200)])
+    assert np.all(forces[:98] == f0)  # fresh until 0.1 s of haptic time
+    assert np.abs(np.diff(forces)).max() <= f0 / 50 + 1e-12  # 50 ticks of fade
+    assert forces[-1] == 0.0
+    h.update(_contact_model(x))
+    back = np.array([h.force(x, dt=1e-3)[0][2] for _ in range(60)])
+    assert np.abs(np.diff(np.concatenate([[0.0], back]))).max() <= f0 / 50 + 1e-12 and back[-1] == pytest.approx(f0)

@@ -27,7 +27,15 @@ Safety and passivity (no energy created), in that order:
     excess over the next tick. That damping opposes the hand's motion, so on a fast exit it may
     briefly pull: it is a dissipative port force, not contact suction.
   * A non-finite model (a diverged step) is never rendered: the force ramps to zero over
-    `fade_time` instead.
+    `fade_time` instead. So is a stale one: when no new model has come for `stale_time` of haptic
+    time (the simulation stalled or died), the force fades to zero over `fade_time` from what it
+    was, rather than holding a force the tissue may no longer exert.
+  * No jumps when a new model arrives: the force crosses over from the previous model to the new
+    one over `blend_time` (default: the simulation time between the two models, i.e. one step,
+    at most 0.1 s), f = (1 - s) f_old(x) + s f_new(x) with s rising linearly per tick. At a held
+    pose the force then changes per tick by |f0_new - f0_old| / (ticks per step) instead of all at
+    once, however late or uneven the steps are. (A blend of two conservative fields can return
+    energy; the passivity controller below takes it back.)
 """
 
 from __future__ import annotations
@@ -68,10 +76,18 @@ class HapticModel:
     """Renders a force at the haptic rate from the latest LocalContactModel."""
 
     def __init__(self, max_force: float = 10.0, max_extrapolation: float = 0.002, fade_time: float = 0.05,
-                 max_damping: float = 5.0):
+                 max_damping: float = 5.0, stale_time: float = 0.5, blend_time: float | None = None):
         """max_force [N], max_extrapolation [m], fade_time [s], max_damping [N s/m] (the largest
-        damping the passivity controller may add: within what impedance devices render stably)."""
+        damping the passivity controller may add: within what impedance devices render stably),
+        stale_time [s] (haptic time without a new model after which the force fades), blend_time
+        [s] (the crossover to a new model; None: the simulation time between models, <= 0.1 s;
+        0: none)."""
         self.max_force = float(max_force)
+        self.stale_time = float(stale_time)
+        self.blend_time = blend_time
+        self._previous = None  # (model, K, Kt) being blended out
+        self._blend = (0.0, 0.0)  # (elapsed, duration) [s] of the crossover
+        self._age = 0.0  # haptic time since the last model [s]
         self.max_damping = float(max_damping)
         self.max_extrapolation = float(max_extrapolation)
         self.fade_time = float(fade_time)
@@ -92,25 +108,48 @@ class HapticModel:
         if not np.all(np.isfinite(values)):
             self._fade_from = (self._last_f.copy(), None)
             return
+        old = self.model
+        if old is not None and self._fade_from is None:
+            duration = self.blend_time if self.blend_time is not None else min(max(model.time - old.time, 0.0), 0.1)
+            self._previous, self._blend = (old, self._K, self._Kt), (0.0, float(duration))
+        elif old is not None:  # after a fade-out (stale or non-finite): ramp in from zero, no step up
+            zero = LocalContactModel(model.position, np.zeros(3), np.zeros(3), np.zeros((3, 3)), np.zeros((3, 3)), model.time)
+            duration = self.blend_time if self.blend_time is not None else self.fade_time
+            self._previous, self._blend = (zero, zero.stiffness, zero.torque_stiffness), (0.0, float(duration))
         self.model = model
         self._K = _restoring(np.asarray(model.stiffness, float))
         self._Kt = np.asarray(model.torque_stiffness, float)
         self._fade_from = None
+        self._age = 0.0
 
-    def _model_force(self, x: np.ndarray):
-        m = self.model
+    def _model_force(self, x: np.ndarray, dt: float):
+        f, t = self._spring(self.model, self._K, self._Kt, x)
+        if self._previous is not None:
+            elapsed, duration = self._blend
+            elapsed += dt
+            s = 1.0 if duration <= 0.0 else min(elapsed / duration, 1.0)
+            if s < 1.0:
+                f_old, t_old = self._spring(*self._previous, x)
+                f, t = (1.0 - s) * f_old + s * f, (1.0 - s) * t_old + s * t
+                self._blend = (elapsed, duration)
+            else:
+                self._previous = None
+        return f, t
+
+    def _spring(self, m: LocalContactModel, K: np.ndarray, Kt: np.ndarray, x: np.ndarray):
+        """The clamped, push-only, capped spring of one model at x."""
         dx = x - m.position
         n = np.linalg.norm(dx)
         if n > self.max_extrapolation:
             dx *= self.max_extrapolation / n
-        f = m.force + self._K @ dx
-        t = m.torque + self._Kt @ dx
+        f = m.force + K @ dx
+        t = m.torque + Kt @ dx
         f0n = np.linalg.norm(m.force)
         if f0n > 0.0:
             push = m.force / f0n
             if f @ push < 0.0:  # contact only pushes
                 return np.zeros(3), np.zeros(3)
-        elif np.allclose(self._K, 0.0):
+        elif np.allclose(K, 0.0):
             return np.zeros(3), np.zeros(3)
         fn = np.linalg.norm(f)
         if fn > self.max_force:
@@ -123,11 +162,14 @@ class HapticModel:
         x = np.asarray(x, float)
         if not np.all(np.isfinite(x)):
             x = self._last_x if self._last_x is not None else np.zeros(3)
+        self._age += dt
+        if self._fade_from is None and self.model is not None and self._age > self.stale_time:
+            self._fade_from = (self._last_f.copy(), None)  # stale: fade from what the hand feels now
         if self._fade_from is not None or self.model is None:
             f = self._fade(dt)
             t = np.zeros(3)
         else:
-            f, t = self._model_force(x)
+            f, t = self._model_force(x, dt)
         model_f = f.copy()
         if self._last_x is not None:
             step = x - self._last_x
