@@ -17,7 +17,7 @@ case "$PART" in
   a)
     GFEM_TEST_DEVICE=cuda timeout 150 python3 -m pytest -q -p no:cacheprovider tests/test_device_solve.py tests/test_mg_pcg.py 2>&1 \
       | quiet | tail -n 25 | tee "$OUT/pytest_cuda.txt"
-    timeout 40 python3 -m benchmarks.dense_cholesky --device cuda --counts 50,100,200 --out "$OUT/dense_cholesky_gpu.json" 2>&1 | quiet | tail -n 4
+    timeout 40 python3 -m benchmarks.dense_cholesky --device cuda --counts 50,100,200 --out "$OUT/dense_cholesky_gpu.json" 2>&1 | quiet | tail -n 7
     timeout 150 python3 -m gfem_app.bench onestep --scenes hanging_sphere --resolution 35k --configs "$CONFIGS" --steps 10 \
       --reference mg_pcg_converged --device cuda --out "$OUT/onestep_35k_gpu.json" --markdown "$OUT/onestep_35k_gpu.md" 2>&1 | quiet | tail -n 12
     for scene in block cantilever; do

@@ -42,10 +42,11 @@ def _random_spd_bsr(count, seed, device):
     return A, dense, rows, cols
 
 
+@pytest.mark.parametrize("method", ["single_block", "right_looking"])
 @pytest.mark.parametrize("count", [1, 7, 50])  # 12 rows (one padded tile), 84 (three tiles), 600 (the default coarse grid)
-def test_device_cholesky_equals_numpy(device, count):
+def test_device_cholesky_equals_numpy(device, count, method):
     A, dense, rows, cols = _random_spd_bsr(count, count, device)
-    chol = DeviceCholesky(rows, cols, count, device, relative_shift=0.0)
+    chol = DeviceCholesky(rows, cols, count, device, relative_shift=0.0, method=method)
     chol.factor(A)
     L = chol.L.numpy()
     expected = np.linalg.cholesky(dense)

@@ -25,13 +25,16 @@ import warp as wp
 
 from gfem_sim.errors import SolverError
 
-__all__ = ["BLOCK", "DeviceCholesky"]
+__all__ = ["BLOCK", "METHODS", "DeviceCholesky"]
 
 wp.set_module_options({"enable_backward": False, "enable_mathdx_gemm": False, "enable_mathdx_solver": False})
 
 BLOCK = wp.constant(32)
 """Tile edge: 32 x 32 float64 tiles (8 KiB each) keep a few in shared memory at once."""
 _THREADS = 128
+METHODS = ("single_block", "right_looking")
+"""`factor`'s algorithms: one thread block, left-looking (one launch); or right-looking, one block
+column per three launches with the trailing update spread over thread blocks."""
 
 
 @wp.kernel
@@ -87,6 +90,42 @@ def _factor(A: wp.array2d(dtype=wp.float64), L: wp.array2d(dtype=wp.float64)):
             wp.tile_store(L, wp.tile_transpose(t), offset=(i, k))
 
 
+# Right-looking variant: one block column k per three launches, the work below and to the right
+# of it spread over thread blocks (one tile each). 3 (n / BLOCK) launches, against one for
+# `_factor`, whose one thread block does every tile product in turn; which wins depends on the
+# size and the device (benchmarks/dense_cholesky.py measures both).
+
+
+@wp.kernel
+def _factor_diagonal(W: wp.array2d(dtype=wp.float64), k: int, L: wp.array2d(dtype=wp.float64)):
+    _i, _lane = wp.tid()
+    wp.tile_store(L, wp.tile_cholesky(wp.tile_load(W, shape=(BLOCK, BLOCK), offset=(k, k), storage="shared")), offset=(k, k))
+
+
+@wp.kernel
+def _factor_panel(W: wp.array2d(dtype=wp.float64), k: int, L: wp.array2d(dtype=wp.float64)):
+    """L_ik = W_ik L_kk^-T for the tile rows i below k (one per thread block)."""
+    i_rel, _lane = wp.tid()
+    i = k + BLOCK * (i_rel + 1)
+    l_kk = wp.tile_load(L, shape=(BLOCK, BLOCK), offset=(k, k), storage="shared")
+    t = wp.tile_transpose(wp.tile_load(W, shape=(BLOCK, BLOCK), offset=(i, k), storage="shared"))
+    wp.tile_lower_solve_inplace(l_kk, t)
+    wp.tile_store(L, wp.tile_transpose(t), offset=(i, k))
+
+
+@wp.kernel
+def _update_trailing(L: wp.array2d(dtype=wp.float64), k: int, W: wp.array2d(dtype=wp.float64)):
+    """W_ij -= L_ik L_jk^T for the trailing tiles on and below the diagonal (one per thread block)."""
+    i_rel, j_rel, _lane = wp.tid()
+    if j_rel <= i_rel:
+        i = k + BLOCK * (i_rel + 1)
+        j = k + BLOCK * (j_rel + 1)
+        w = wp.tile_load(W, shape=(BLOCK, BLOCK), offset=(i, j), storage="shared")
+        l_jk = wp.tile_load(L, shape=(BLOCK, BLOCK), offset=(j, k))
+        wp.tile_matmul(wp.tile_load(L, shape=(BLOCK, BLOCK), offset=(i, k)), wp.tile_transpose(l_jk), w, alpha=wp.float64(-1.0))
+        wp.tile_store(W, w, offset=(i, j))
+
+
 @wp.kernel
 def _solve(L: wp.array2d(dtype=wp.float64), b: wp.array2d(dtype=wp.float64), y: wp.array2d(dtype=wp.float64),
            x: wp.array2d(dtype=wp.float64)):
@@ -134,9 +173,13 @@ class DeviceCholesky:
     defined and changes nothing that reaches the fine mesh.
     """
 
-    def __init__(self, rows: np.ndarray, columns: np.ndarray, count: int, device, relative_shift: float = 1e-12):
+    def __init__(self, rows: np.ndarray, columns: np.ndarray, count: int, device, relative_shift: float = 1e-12,
+                 method: str = "single_block"):
         if count < 1:
             raise SolverError(f"a dense Cholesky needs at least one block row, got {count}")
+        if method not in METHODS:
+            raise SolverError(f"dense Cholesky method is {method!r}; allowed: {', '.join(METHODS)}")
+        self.method = method
         self.count, self.device = int(count), device
         self.size = 12 * self.count
         """Rows of the matrix (12 per handle); `padded` rounds them up to a multiple of BLOCK."""
@@ -145,7 +188,7 @@ class DeviceCholesky:
         self._rows = wp.array(np.asarray(rows, dtype=np.int32), dtype=wp.int32, device=device)
         self._columns = wp.array(np.asarray(columns, dtype=np.int32), dtype=wp.int32, device=device)
         self.dense = wp.zeros((self.padded, self.padded), dtype=wp.float64, device=device)
-        """The shifted, padded matrix of the last `factor`."""
+        """The shifted, padded matrix of the last `factor` (right-looking: its trailing updates)."""
         self.L = wp.zeros_like(self.dense)
         """Its lower Cholesky factor (upper triangle zero)."""
         self._diag_max = wp.zeros(1, dtype=wp.float64, device=device)
@@ -162,7 +205,18 @@ class DeviceCholesky:
         wp.launch(_bsr_to_dense, dim=nnz * 144, inputs=[self._rows, self._columns, A.values.view(wp.float64)],
                   outputs=[self.dense, self._diag_max], device=self.device)
         wp.launch(_shift_and_pad, dim=self.padded, inputs=[self.size, self.relative_shift, self._diag_max], outputs=[self.dense], device=self.device)
-        wp.launch_tiled(_factor, dim=[1], inputs=[self.dense], outputs=[self.L], block_dim=_THREADS, device=self.device)
+        if self.method == "single_block":
+            wp.launch_tiled(_factor, dim=[1], inputs=[self.dense], outputs=[self.L], block_dim=_THREADS, device=self.device)
+            return
+        tiles = self.padded // BLOCK
+        for c in range(tiles):  # self.dense is overwritten with the trailing updates
+            k = c * BLOCK
+            wp.launch_tiled(_factor_diagonal, dim=[1], inputs=[self.dense, k], outputs=[self.L], block_dim=_THREADS, device=self.device)
+            below = tiles - c - 1
+            if below:
+                wp.launch_tiled(_factor_panel, dim=[below], inputs=[self.dense, k], outputs=[self.L], block_dim=_THREADS, device=self.device)
+                wp.launch_tiled(_update_trailing, dim=[below, below], inputs=[self.L, k], outputs=[self.dense], block_dim=_THREADS,
+                                device=self.device)
 
     def solve(self, b, x) -> None:
         """x = A^-1 b with the last factorisation; b, x: (count,) vec12d (padding rows stay zero)."""
