@@ -13,7 +13,7 @@ import numpy as np
 
 from gfem_sim.fem.fracture import CutEdges
 
-__all__ = ["Cut", "Pin", "Release", "SetToolMode"]
+__all__ = ["Cut", "Export", "Pin", "Release", "Reset", "SetStiffnessEvery", "SetTimeStep", "SetToolMode"]
 
 
 @dataclass(frozen=True)
@@ -52,3 +52,32 @@ class SetToolMode:
     """"contact" (the tool pushes) or "brush" (it also grabs what it touches)."""
 
     mode: str
+
+
+@dataclass(frozen=True)
+class Reset:
+    """Back to the rest state (no damage, motion or anchors; time and step count 0). Requests
+    queued before it are applied first and so undone; the tool keeps its latest pose."""
+
+
+@dataclass(frozen=True)
+class SetTimeStep:
+    """The time step from this step on [s] (a real-time driver changed its rate)."""
+
+    dt: float
+
+
+@dataclass(frozen=True)
+class SetStiffnessEvery:
+    """Refresh the contact stiffness every `count` steps from this step on."""
+
+    count: int
+
+
+@dataclass(frozen=True)
+class Export:
+    """Write the tet mesh and the surface (`Simulation.export`) as they are at the start of the
+    step, as `directory`/`stem`.* (the step report holds the paths, or the error)."""
+
+    directory: str
+    stem: str

@@ -2,14 +2,18 @@
 
 This is what the ROS node (and replay) drives; it knows nothing of ROS. Data flows one way:
 
-    set_tool_pose / cut / pin / release / set_tool_mode  ->  step()  ->  local_model (haptic
-    loop), surface(), StepReport, export()
+    set_tool_pose / cut / pin / release / set_tool_mode / request_reset / set_time_step /
+    set_stiffness_every / request_export  ->  step()  ->  local_model (haptic loop), surface(),
+    StepReport, export()
 
-Each step: pending cuts are applied to the current state (edges crossed by the swept surface are
-damaged), the tool is placed at its latest pose (backward Euler: the end-of-step pose), anchor requests are applied and, in brush
-mode, the tool grabs what it touches (attachments.py), the solver advances the state by dt, and
-the local contact model for the haptic loop is refreshed. The visual
-surface is rebuilt only when the damage changed (its topology), and evaluated every frame.
+Each step: the queued requests (gfem_sim.commands) are applied in the order they came, so a
+replay that queues the recorded ones in their recorded order gets the same state: cuts damage
+the edges the swept surface crosses, anchor and mode requests change the attachments, a reset
+returns to rest, an export writes the state as it is then. Then the tool is placed at its latest
+pose (backward Euler: the end-of-step pose), in brush mode it grabs what it touches
+(attachments.py), the solver advances the state by dt, and the local contact model for the
+haptic loop is refreshed. The visual surface is rebuilt only when the damage changed (its
+topology), and evaluated every frame.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ import numpy as np
 import warp as wp
 
 from gfem_sim.auto import make_scene_solver
-from gfem_sim.commands import Cut, Pin, Release, SetToolMode
+from gfem_sim.commands import Cut, Export, Pin, Release, Reset, SetStiffnessEvery, SetTimeStep, SetToolMode
 from gfem_sim.errors import GfemError
 from gfem_sim.fem.attachments import Attachments, checked_sphere, Springs
 from gfem_sim.fem.contact import quaternion_to_matrix, Tool
@@ -90,7 +94,15 @@ class StepReport:
     cuts: list = None
     """The `commands.Cut`s applied at the start of this step, with the edges each damaged."""
     commands: list = None
-    """The anchor and mode requests (`commands.Pin`, `Release`, `SetToolMode`) applied at its start."""
+    """The other requests (`commands.Pin`, `Release`, `SetToolMode`, `Reset`, `SetTimeStep`,
+    `SetStiffnessEvery`, `Export`) applied at its start."""
+    requests: list = None
+    """All requests applied at its start, cuts (with their edges) included, in the order applied:
+    what a session records, so that a replay applies them in the same order."""
+    exports: list = None
+    """What each `Export` of this step wrote (`Simulation.export`'s dict) or {"error": why}."""
+    reset: bool = False
+    """A `Reset` was applied at its start (time and step count restarted)."""
     anchor_events: list = None
     """What the anchor and brush requests of this step did, one line each (for the log)."""
     rolled_back: bool = False
@@ -190,7 +202,7 @@ class Simulation:
         depth = self.cut_depth if depth is None else float(depth)
         swept_polyline_triangles(polyline, direction, depth)  # validate now, in the caller's thread
         with self._lock:
-            self._cuts.append(Cut(np.asarray(polyline, float), direction, depth, edges))
+            self._requests.append(Cut(np.asarray(polyline, float), direction, depth, edges))
 
     def pin(self, anchor_id: int, center, radius: float) -> None:
         """Queue an anchor: pin the free nodes within `radius` [m] of `center` [m] where they are
@@ -198,12 +210,12 @@ class Simulation:
         its centre: retraction); with another radius it is replaced."""
         center, radius = checked_sphere(center, radius)  # refused now, in the caller's thread
         with self._lock:
-            self._commands.append(Pin(int(anchor_id), center, radius))
+            self._requests.append(Pin(int(anchor_id), center, radius))
 
     def release(self, anchor_id: int | None = None) -> None:
         """Queue the release of anchor `anchor_id` (None: of all anchors)."""
         with self._lock:
-            self._commands.append(Release(anchor_id))
+            self._requests.append(Release(anchor_id))
 
     def set_tool_mode(self, mode: str) -> None:
         """"contact": the tool pushes; "brush": it also grabs the surface it touches and drags it
@@ -211,20 +223,48 @@ class Simulation:
         if mode not in ("contact", "brush"):
             raise GfemError(f"tool mode is {mode!r}; allowed: contact, brush")
         with self._lock:
-            self._commands.append(SetToolMode(mode))
+            self._requests.append(SetToolMode(mode))
+
+    def request_reset(self) -> None:
+        """Queue a return to the rest state (`commands.Reset`) at the start of the next step."""
+        with self._lock:
+            self._requests.append(Reset())
+
+    def set_time_step(self, dt: float) -> None:
+        """Queue a new time step [s], used from the next step on."""
+        if not (np.isfinite(dt) and dt > 0.0):
+            raise GfemError(f"time step is {dt}; it must be a positive number of seconds")
+        with self._lock:
+            self._requests.append(SetTimeStep(float(dt)))
+
+    def set_stiffness_every(self, count: int) -> None:
+        """Queue a new contact-stiffness refresh interval [steps], used from the next step on."""
+        if int(count) < 1:
+            raise GfemError(f"stiffness_every is {count}; it must be at least 1 step")
+        with self._lock:
+            self._requests.append(SetStiffnessEvery(int(count)))
+
+    def request_export(self, directory, stem: str) -> None:
+        """Queue an `export` into `directory` as `stem`.* at the start of the next step; the
+        step's report lists what it wrote (or why it could not)."""
+        with self._lock:
+            self._requests.append(Export(str(directory), str(stem)))
 
     # -- the step (one thread) ---------------------------------------------------------------
     def reset(self) -> None:
-        """Back to the rest state: no damage, no motion, tool parked where it was set."""
+        """Back to the rest state now, dropping queued requests; the tool parked where it was
+        set. Between steps of a session use `request_reset`, which a step report lists."""
+        with self._lock:
+            self._pose = (self.tool.position.copy(), self.tool.orientation.copy())
+            self._requests = []
+        self._reset_state()
+
+    def _reset_state(self) -> None:
         self.state.assign(self._rest)
         self._next.assign(self._rest)
         # A new version makes the multigrid re-check the (now empty) damage and undo its splits.
         self.state.damage_version = self._next.damage_version = getattr(self, "_version", 0) + 1
         self._version = self.state.damage_version
-        with self._lock:
-            self._pose = (self.tool.position.copy(), self.tool.orientation.copy())
-            self._cuts = []
-            self._commands = []
         self.attachments.release()
         self.attachments.end_grab()
         self.control.set_springs(Springs.empty())
@@ -241,12 +281,33 @@ class Simulation:
     def step(self) -> StepReport:
         t0 = time.perf_counter()
         with self._lock:
-            (p, q), cuts, self._cuts = self._pose, self._cuts, []
-            commands, self._commands = self._commands, []
-        cut_count, cut_mismatches, cuts = self._apply_cuts(cuts)
+            (p, q), requests, self._requests = self._pose, self._requests, []
+        applied, exports, events = [], [], []
+        cut_count = cut_mismatches = 0
+        was_reset = refreshed = False
+        for r in requests:
+            if isinstance(r, Cut):
+                count, mismatches, r = self._apply_cut(r)
+                cut_count, cut_mismatches = cut_count + count, cut_mismatches + mismatches
+            elif isinstance(r, Reset):
+                self._reset_state()
+                was_reset = True
+            elif isinstance(r, SetTimeStep):
+                self.dt = r.dt
+            elif isinstance(r, SetStiffnessEvery):
+                self.stiffness_every = r.count
+            elif isinstance(r, Export):
+                refreshed |= self._refresh_visual()  # the surface of the damage exported with it
+                try:
+                    exports.append(self.export(r.directory, r.stem))
+                except (OSError, GfemError) as exc:  # a full disk or a bad folder: say so, keep stepping
+                    exports.append({"error": f"save failed: {exc}"})
+            else:
+                events += self._attach_request(r)
+            applied.append(r)
         self.tool = replace(self.tool, position=p, orientation=q)
         self.control.set_tools([self.tool])
-        events = self._attach(commands)
+        events += self._attach()
         solver, rolled_back, recovered = self.solver, False, True
         solver.step(self.state, self._next, self.control, self.dt)
         if not self._sane(solver, self.state, self._next):
@@ -275,65 +336,69 @@ class Simulation:
         local_ms = 1e3 * (time.perf_counter() - t1)
 
         damaged = self.state.damaged_edge_count
-        changed = damaged != self._damaged_seen
+        changed = self._refresh_visual() or refreshed or was_reset  # a reset rebuilt the rest surface
         if changed:
-            self._damaged_seen = damaged
-            self.visual = build_visual_surface(self.model.mesh, self.state.damage.numpy() != 0, self.state.cut_parameter.numpy())
             self.topology_version += 1
+        cuts = [r for r in applied if isinstance(r, Cut)]
         return StepReport(
             time=self.time, step_ms=1e3 * (time.perf_counter() - t0), local_model_ms=local_ms,
             damaged_edges=damaged, cut_edges=cut_count, cut_mismatches=cut_mismatches, topology_changed=changed,
             residual=residual, finite=bool(np.all(np.isfinite(force))), force=force[0],
-            tool_position=p, tool_orientation=q, cuts=cuts, commands=commands,
+            tool_position=p, tool_orientation=q, cuts=cuts, commands=[r for r in applied if not isinstance(r, Cut)],
+            requests=applied, exports=exports, reset=was_reset,
             anchor_events=events, rolled_back=rolled_back, recovered=recovered,
         )
 
-    def _apply_cuts(self, cuts) -> tuple[int, int, list]:
-        """Apply the queued cuts in order: the edges each crosses now or, for a replayed cut, the
-        edges it damaged when recorded. Returns (edges newly damaged, edges by which the replayed
-        cuts differ from a recomputation on this state, the cuts with the edges they damaged)."""
-        count = mismatches = 0
-        applied = []
-        for c in cuts:
-            found = find_cut_edges(self.model, self.state, swept_polyline_triangles(c.polyline, c.direction, c.depth))
-            if c.edges is not None:
-                mismatches += int(np.setxor1d(found.edges, c.edges.edges).size)
-            edges = found if c.edges is None else c.edges
-            count += apply_cut_edges(self.model, self.state, edges)
-            applied.append(replace(c, edges=edges))
-        return count, mismatches, applied
+    def _refresh_visual(self) -> bool:
+        """Rebuild the visual surface if the damage changed since it was built; True if it did."""
+        damaged = self.state.damaged_edge_count
+        if damaged == self._damaged_seen:
+            return False
+        self._damaged_seen = damaged
+        self.visual = build_visual_surface(self.model.mesh, self.state.damage.numpy() != 0, self.state.cut_parameter.numpy())
+        return True
 
-    def _attach(self, ops) -> list[str]:
-        """Apply queued anchor/mode requests, start a brush grab on touch, and put the springs
-        (targets at the end-of-step tool pose) into the control. Returns what happened."""
+    def _apply_cut(self, c: Cut) -> tuple[int, int, Cut]:
+        """Apply a cut: the edges it crosses now or, for a replayed cut, the edges it damaged
+        when recorded. Returns (edges newly damaged, edges by which a replayed cut differs from a
+        recomputation on this state, the cut with the edges it damaged)."""
+        found = find_cut_edges(self.model, self.state, swept_polyline_triangles(c.polyline, c.direction, c.depth))
+        mismatches = 0 if c.edges is None else int(np.setxor1d(found.edges, c.edges.edges).size)
+        edges = found if c.edges is None else c.edges
+        return apply_cut_edges(self.model, self.state, edges), mismatches, replace(c, edges=edges)
+
+    def _attach_request(self, op) -> list[str]:
+        """Apply one anchor or mode request. Returns what happened."""
         a, events = self.attachments, []
-        positions = None
-        for op in ops:
-            if isinstance(op, Pin):
-                anchor_id, center, radius = op.anchor_id, op.center, op.radius
-                old = a.anchors.get(anchor_id)
-                if old is not None and old.radius == radius:
-                    a.move(anchor_id, center)
-                    events.append(f"anchor {anchor_id}: moved to {np.round(center, 6).tolist()}")
-                    continue
-                positions = self.positions() if positions is None else positions
-                try:
-                    count = a.pin(anchor_id, center, radius, positions)
-                    events.append(f"anchor {anchor_id}: pinned {count} nodes within {radius} m of {np.round(center, 6).tolist()}")
-                except GfemError as exc:
-                    events.append(f"not pinned: {exc}")
-            elif isinstance(op, Release):
-                count = a.release(op.anchor_id)
-                events.append(f"anchor {'all' if op.anchor_id is None else op.anchor_id}: released {count}")
-            elif isinstance(op, SetToolMode) and op.mode != self.tool_mode:
-                self.tool_mode = op.mode
-                if op.mode == "contact" and a.grab is not None:
-                    a.end_grab()
-                    events.append("brush: released")
-                events.append(f"tool mode: {op.mode}")
+        if isinstance(op, Pin):
+            anchor_id, center, radius = op.anchor_id, op.center, op.radius
+            old = a.anchors.get(anchor_id)
+            if old is not None and old.radius == radius:
+                a.move(anchor_id, center)
+                events.append(f"anchor {anchor_id}: moved to {np.round(center, 6).tolist()}")
+                return events
+            try:
+                count = a.pin(anchor_id, center, radius, self.positions())
+                events.append(f"anchor {anchor_id}: pinned {count} nodes within {radius} m of {np.round(center, 6).tolist()}")
+            except GfemError as exc:
+                events.append(f"not pinned: {exc}")
+        elif isinstance(op, Release):
+            count = a.release(op.anchor_id)
+            events.append(f"anchor {'all' if op.anchor_id is None else op.anchor_id}: released {count}")
+        elif isinstance(op, SetToolMode) and op.mode != self.tool_mode:
+            self.tool_mode = op.mode
+            if op.mode == "contact" and a.grab is not None:
+                a.end_grab()
+                events.append("brush: released")
+            events.append(f"tool mode: {op.mode}")
+        return events
+
+    def _attach(self) -> list[str]:
+        """In brush mode start a grab on touch, and put the springs (targets at the end-of-step
+        tool pose) into the control. Returns what happened."""
+        a, events = self.attachments, []
         if self.tool_mode == "brush" and a.grab is None:
-            positions = self.positions() if positions is None else positions
-            count = a.start_grab(self.tool, positions, self.brush_reach)
+            count = a.start_grab(self.tool, self.positions(), self.brush_reach)
             if count:
                 events.append(f"brush: grabbed {count} nodes")
         # Upload only what changed: a grab's targets move with the tool every step, anchors only
