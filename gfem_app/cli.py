@@ -90,7 +90,7 @@ def _cmd_session(args) -> int:
     if not Path(args.session).exists():
         raise GfemError(f"session {args.session!r} does not exist")
     if args.command == "replay":
-        result = replay(args.session, device=args.device)
+        result = replay(args.session, device=args.device, export_dir=args.export_dir)
         ok = result["wrench_max_relative_deviation"] <= args.tolerance and result["topology_reproduced"]
         result["tolerance"], result["reproduced"] = args.tolerance, ok
         if args.json:
@@ -105,6 +105,9 @@ def _cmd_session(args) -> int:
                       f"here differs by {result['cut_edges_recomputed_differently']} edges"
                       + ("" if result["cuts_with_recorded_edges"] == result["cuts"] else
                          " (the others were recomputed: the session holds no cut edges for them)"))
+            if result.get("resets") or result.get("saves"):
+                print(f"  resets: {result['resets']}, saves: {result['saves']}"
+                      + (f" (written again into {args.export_dir})" if args.export_dir and result["saves"] else ""))
         return 0 if ok else 1
     if args.command == "play":
         result = play(args.session, rate=args.rate)
@@ -138,6 +141,7 @@ def main(argv=None) -> int:
     r.add_argument("--json", action="store_true")
     r.add_argument("--tolerance", type=float, default=1e-6,
                    help="largest relative wrench deviation accepted (exit 1 above it; default 1e-6)")
+    r.add_argument("--export-dir", help="write the session's ~/save exports again into this folder, at the same steps")
     pl = sub.add_parser("play", help="publish a session's input topics with their original timing (ROS 2)")
     pl.add_argument("session")
     pl.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")

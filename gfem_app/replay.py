@@ -17,12 +17,13 @@ import msg_adapters as adapt
 __all__ = ["replay"]
 
 
-def replay(path, device: str = "cpu", progress: bool = True) -> dict:
-    """Replay `path` (see the module); returns the deviations (`session.replay`'s fields)."""
+def replay(path, device: str = "cpu", progress: bool = True, export_dir=None) -> dict:
+    """Replay `path` (see the module); returns the deviations (`session.replay`'s fields). A node
+    session's saves are written again into `export_dir` (None: not written)."""
     run = session.run_arguments(path)
     if run is not None:
         return _replay_run(path, run, device)
-    return session.replay(path, device=device, progress=progress)
+    return session.replay(path, device=device, progress=progress, export_dir=export_dir)
 
 
 def _replay_run(path, args: dict, device: str) -> dict:

@@ -83,8 +83,10 @@ class GfemNode(Node):
         self._pose_seq = 0
         self._record_failed = False
         self._record_error = ""
-        self._reset_request = None  # threading.Event the sim thread sets when done
-        self._save_request = None  # (threading.Event, result dict) the sim thread fills between steps
+        # Reset and save requests go into the simulation's queue (so a session records them as
+        # step events); the service waits on these, which the simulation thread serves in order.
+        self._resets = deque()  # threading.Event per queued reset
+        self._saves = deque()  # (threading.Event, result dict) per queued export
         self._stop = threading.Event()
         self._threads = []
         self.stats = {
@@ -99,7 +101,9 @@ class GfemNode(Node):
         self._last_report = None
         self._sim_rate = FixedRate(p["rate_hz"])
         self._haptic_rate = FixedRate(p["haptic_rate_hz"])
-        self._first_step = None  # monotonic time of the first step: the real-time factor's origin
+        # Where the counters of this run start (the first step, then each reset): (monotonic time,
+        # sim deadline misses, haptic ticks, haptic deadline misses) then. None before the first step.
+        self._epoch = None
 
         sub = lambda t, callback: self.create_subscription(t.type, t.name, callback, t.qos)  # noqa: E731
         pub = lambda t: self.create_publisher(t.type, t.name, t.qos)  # noqa: E731
@@ -236,7 +240,9 @@ class GfemNode(Node):
 
     def _on_save(self, request, response):
         done, result = threading.Event(), {}
-        self._save_request = (done, result)
+        self._saves.append((done, result))  # before the request: the step that serves it finds it
+        stem = time.strftime(f"{self.sim.scene.name}-%Y%m%d-%H%M%S") + f"-{self.sim.steps:06d}"
+        self.sim.request_export(self.params["export_dir"], stem)
         if not self._wait_for_simulation(done):
             response.success, response.message = False, "save timed out (simulation thread busy or stopping)"
         elif "error" in result:
@@ -253,7 +259,8 @@ class GfemNode(Node):
 
     def _on_reset(self, request, response):
         done = threading.Event()
-        self._reset_request = done
+        self._resets.append(done)  # before the request: the step that serves it finds it
+        self.sim.request_reset()
         response.success = self._wait_for_simulation(done)
         response.message = "reset to the rest state" if response.success else "reset timed out (simulation thread busy or stopping)"
         return response
@@ -280,7 +287,9 @@ class GfemNode(Node):
             self.params[change.name] = change.value
             if change.name == "rate_hz":
                 self._sim_rate.set_rate(change.value)
-                self.sim.dt = 1.0 / change.value
+                self.sim.set_time_step(1.0 / change.value)  # at the next step: a recorded request
+            elif change.name == "stiffness_every":
+                self.sim.set_stiffness_every(change.value)
             elif change.name == "haptic_rate_hz":
                 self._haptic_rate.set_rate(change.value)
             elif change.name == "tool_mode":
@@ -311,12 +320,11 @@ class GfemNode(Node):
     def _simulate(self) -> None:
         next_points = next_marker = time.monotonic()
         while self._sim_rate.wait(self._stop):
-            if self._reset_request is not None:
-                self._do_reset()
-            if self._save_request is not None:
-                self._do_save()
-            self._first_step = self._first_step or time.monotonic()
+            epoch = (time.monotonic(), self._sim_rate.misses, self._haptic_rate.ticks, self._haptic_rate.misses)
+            self._epoch = self._epoch or epoch
             report = self.sim.step()
+            if report.reset:
+                self._restart(epoch)
             with self._haptic_lock:
                 if report.rolled_back:  # never render a diverged step: the force fades out instead
                     self.haptic.update(_faded(self.sim.local_model))
@@ -337,6 +345,8 @@ class GfemNode(Node):
             if report.cuts and report.cut_edges == 0:
                 self.stats["cuts_missed"] += len(report.cuts)
                 self.get_logger().warning("a cut line crossed no edge of the body", throttle_duration_sec=1.0)
+            for result in report.exports:
+                self._saved(result)
             if self.recorder is not None:
                 self.recorder.write_step(self.sim, report)  # before this step's surface frames
             self._step_ms.append(report.step_ms)
@@ -359,27 +369,33 @@ class GfemNode(Node):
                 self.stats["markers_published"] += 1
                 next_marker = max(next_marker + 1.0 / marker_hz, now)
 
-    def _do_reset(self) -> None:
-        done, self._reset_request = self._reset_request, None
-        self.sim.reset()
-        self._first_step = time.monotonic()  # the real-time factor restarts with the simulated time
+    def _restart(self, epoch) -> None:
+        """After a step that began with a reset: the run's counters restart with the simulated
+        time (steps, deadline misses, haptic ticks and rate, step times, divergences), so every
+        ratio on /diagnostics compares numbers of the same run. Input and output message counts
+        stay totals since start-up."""
+        self._epoch = epoch
+        for window in (self._step_ms, self._local_ms, self._latency_ms):
+            window.clear()
+        for key in ("rollbacks", "unrecovered_steps", "non_finite_steps", "cut_edges", "cuts_missed"):
+            self.stats[key] = 0
         with self._haptic_lock:
             self.haptic = HapticModel(max_force=self.params["max_force"])
-        self._publish_mesh()
         self.stats["resets"] += 1
-        done.set()
+        if self._resets:
+            self._resets.popleft().set()
 
-    def _do_save(self) -> None:
-        (done, result), self._save_request = self._save_request, None
-        stem = time.strftime(f"{self.sim.scene.name}-%Y%m%d-%H%M%S") + f"-{self.sim.steps:06d}"
-        try:
-            result.update(self.sim.export(self.params["export_dir"], stem))
+    def _saved(self, result: dict) -> None:
+        """A step wrote an export (or failed to): tell the waiting save service."""
+        if "error" in result:  # a full disk or a bad folder: said so, the simulation goes on
+            self.get_logger().error(result["error"])
+        else:
             self.stats["saves"] += 1
             self.get_logger().info(f"saved {result['tet_mesh']} and {result['surface']}")
-        except (OSError, GfemError) as e:  # a full disk or a bad folder: say so, keep simulating
-            result["error"] = f"save failed: {e}"
-            self.get_logger().error(result["error"])
-        done.set()
+        if self._saves:
+            done, waiting = self._saves.popleft()
+            waiting.update(result)
+            done.set()
 
     def _publish_mesh(self) -> None:
         vertices, triangles = self.sim.surface()
@@ -416,7 +432,9 @@ class GfemNode(Node):
 
     def diagnostics(self) -> dict:
         """The numbers /diagnostics reports, as a dict (also used by the demo's summary)."""
-        elapsed = time.monotonic() - (self._first_step or time.monotonic())
+        started, sim_misses, haptic_ticks, haptic_misses = self._epoch or (time.monotonic(), 0, 0, 0)
+        elapsed = time.monotonic() - started
+        haptic_ticks = self._haptic_rate.ticks - haptic_ticks if self._epoch else 0
         step_ms = np.array(self._step_ms) if self._step_ms else np.zeros(1)
         latency = np.array(self._latency_ms) if self._latency_ms else np.full(1, np.nan)
         report = self._last_report
@@ -428,10 +446,10 @@ class GfemNode(Node):
             "step_ms_median": float(np.median(step_ms)),
             "step_ms_p99": float(np.percentile(step_ms, 99)),
             "local_model_ms_median": float(np.median(self._local_ms)) if self._local_ms else 0.0,
-            "deadline_misses": self._sim_rate.misses,
-            "haptic_ticks": self._haptic_rate.ticks,
-            "haptic_deadline_misses": self._haptic_rate.misses,
-            "haptic_rate_hz": self._haptic_rate.ticks / elapsed if elapsed > 0 else 0.0,
+            "deadline_misses": self._sim_rate.misses - sim_misses,
+            "haptic_ticks": haptic_ticks,
+            "haptic_deadline_misses": self._haptic_rate.misses - haptic_misses if self._epoch else 0,
+            "haptic_rate_hz": haptic_ticks / elapsed if elapsed > 0 else 0.0,
             "pose_to_wrench_ms_median": float(np.median(latency)),
             "pose_to_wrench_ms_p99": float(np.percentile(latency, 99)),
             # |b - A dv| / |b| of the last Newton iteration's linear solve: one multigrid cycle

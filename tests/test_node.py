@@ -176,6 +176,38 @@ def test_cut_line_changes_topology_and_reset_restores_rest(ros, gfem):
         dev.close()
 
 
+def test_diagnostics_counters_restart_on_reset(ros, gfem):
+    """Before the reset the node runs at 2000 Hz, so every tick misses its deadline and the haptic
+    loop piles up ticks; after it, steps, misses and the haptic rate are counted from the reset."""
+    from rclpy.parameter import Parameter
+    from std_srvs.srv import Trigger
+
+    dev = Device(ros, depth=0.0)
+    try:
+        assert gfem.set_parameters([Parameter("rate_hz", value=2000.0)])[0].successful
+        wait_for(lambda: gfem.diagnostics()["deadline_misses"] > 30, 60, "deadline misses at 2000 Hz")
+        assert gfem.set_parameters([Parameter("rate_hz", value=50.0)])[0].successful
+        before = gfem.diagnostics()
+        client = dev.node.create_client(Trigger, "gfem/reset")
+        assert client.wait_for_service(timeout_sec=10.0)
+        future = client.call_async(Trigger.Request())
+        wait_for(future.done, 30, "the reset service")
+        assert future.result().success
+        time.sleep(1.0)
+        d = gfem.diagnostics()
+    finally:
+        dev.close()
+    assert d["resets"] == 1 and d["poses_received"] >= before["poses_received"]  # message counts stay totals
+    assert 0 < d["steps"] < before["steps"] and abs(d["sim_time_s"] - d["steps"] / 50.0) <= 0.02 + 1e-9  # dt 1/50 s since the reset (a step may land between the reads)
+    # One deadline check per tick, and a tick before each step (one may be counted mid-step).
+    assert d["deadline_misses"] <= d["steps"] + 1, d
+    # A FixedRate ticks at most once a period: over the ~1 s since the reset, at most
+    # haptic_rate_hz (+10 % for the reading's own timing), whatever ran before.
+    assert 0 < d["haptic_rate_hz"] <= 1.1 * gfem.params["haptic_rate_hz"], d
+    assert d["haptic_deadline_misses"] <= d["haptic_ticks"], d
+    assert d["real_time_factor"] <= 1.1, d
+
+
 def test_bad_inputs_are_rejected_and_the_node_keeps_running(ros, gfem):
     from geometry_msgs.msg import PoseStamped
     from rclpy.parameter import Parameter

@@ -152,7 +152,7 @@ def test_a_session_with_anchors_and_the_brush_replays_exactly(ros, tmp_path):
     from rclpy.parameter import Parameter
 
     from gfem_ros.recording.reader import read_messages
-    from gfem_ros.recording.session import STEP_ATTACH, replay
+    from gfem_ros.recording.session import STEP_COMMAND, replay
 
     path = tmp_path / "sculpt.mcap"
     gfem, spinner = start_node(ros, record=str(path), **BALL)
@@ -177,7 +177,7 @@ def test_a_session_with_anchors_and_the_brush_replays_exactly(ros, tmp_path):
         client.destroy_node()
         spinner.shutdown()
         gfem.destroy_node()
-    ops = [data for topic, _, _, data in read_messages(path) if topic == STEP_ATTACH]
+    ops = [data for topic, _, _, data in read_messages(path) if topic == STEP_COMMAND]
     assert len(ops) >= 2  # the pin and the mode change (and the start-up mode)
     result = replay(path, progress=False)
     assert result["steps"] >= 40 and result["wrench_max_n"] > 0.0

@@ -14,6 +14,7 @@ from conftest import perturbed
 from test_node import SCENE, Device, start_node, wait_for
 
 from gfem_ros.recording.reader import read_messages, summary
+import msg_adapters as adapt
 
 BAGS = sorted(Path(__file__).resolve().parents[1].joinpath("bags").glob("*.mcap"))
 
@@ -219,3 +220,78 @@ def test_gfem_run_record_is_viewable_and_replays(tmp_path):
     to_rerun(path, rrd_path=tmp_path / "run.rrd", progress=False)
     data = read_rrd(tmp_path / "run.rrd")
     assert sum(p is not None for p in data["/world/surface"]["Mesh3D:vertex_positions"]) >= 8
+
+
+def test_a_session_with_reset_cuts_anchors_rollbacks_and_changes_replays_exactly(ros, tmp_path):
+    """Through the real node: a press that diverges (rollbacks), an anchor, a cut, a rate and a
+    stiffness_every change, a save, a reset, then a cut on the fresh body. Every one of them is a
+    step event, so the replay reproduces the session bit for bit and writes the same save."""
+    import json
+
+    import meshio
+    import yaml
+    from importlib import resources
+    from rclpy.parameter import Parameter
+    from std_srvs.srv import Trigger
+    from test_reliability import DIVERGING
+    from test_sculpt_node import _sphere
+
+    from gfem_ros.recording.session import replay
+    from gfem_ros.topics import ANCHOR_QOS
+    from visualization_msgs.msg import Marker
+
+    scene = yaml.safe_load((resources.files("gfem_sim.scenes") / "block.yaml").read_text())
+    scene["solver"].update({k: v for k, v in DIVERGING.items() if k != "newton_iterations"})
+    scene_path = tmp_path / "diverging_block.yaml"
+    scene_path.write_text(yaml.safe_dump(scene))
+    path = tmp_path / "session.mcap"
+    node, spinner = start_node(ros, scene=str(scene_path), newton_iterations=1, contact_smoothing=0.05, record=str(path),
+                               mesh_publish_hz=10.0, marker_hz=0.0, export_dir=str(tmp_path / "saved"))
+    dev = Device(ros, depth=0.004)
+    anchors = dev.node.create_publisher(Marker, "anchor", ANCHOR_QOS)
+
+    def call(service):
+        client = dev.node.create_client(Trigger, f"gfem/{service}")
+        assert client.wait_for_service(timeout_sec=10.0)
+        future = client.call_async(Trigger.Request())
+        wait_for(future.done, 60, f"the {service} service")
+        assert future.result().success, future.result().message
+        return future.result().message
+
+    def steps_pass(n):
+        k = node.sim.steps
+        wait_for(lambda: node.sim.steps >= k + n, 60, f"{n} more steps")
+
+    try:
+        wait_for(lambda: node.stats["rollbacks"] > 0, 90, "a rollback")
+        V = node.sim.model.mesh.vertices
+        corner = V[np.argmax(V[:, 0] - V[:, 1] + 10 * V[:, 2])]  # a top-face node at x > 0, y < 0
+        wait_for(lambda: anchors.get_subscription_count() > 0, 10, "the anchor subscription")
+        anchors.publish(_sphere(7, corner, 0.004))
+        wait_for(lambda: 7 in node.sim.attachments.anchors, 20, "the anchor")
+        dev.cut_pub.publish(adapt.polygon_stamped_msg(np.array([[-0.03, 0.02, 0.001], [0.03, 0.02, 0.001]]), 0.0, "world"))
+        wait_for(lambda: node.sim.state.damaged_edge_count > 0, 30, "the cut")
+        assert node.set_parameters([Parameter("rate_hz", value=40.0), Parameter("stiffness_every", value=2)])[0].successful
+        steps_pass(3)
+        saved = json.loads(call("save"))
+        steps_pass(2)
+        call("reset")
+        assert node.sim.state.damaged_edge_count == 0 and not node.sim.attachments.anchors
+        dev.cut_pub.publish(adapt.polygon_stamped_msg(np.array([[-0.03, -0.02, 0.001], [0.03, -0.02, 0.001]]), 0.0, "world"))
+        wait_for(lambda: node.sim.state.damaged_edge_count > 0, 30, "the cut after the reset")
+        steps_pass(5)
+    finally:
+        dev.close()
+        spinner.shutdown()
+        node.destroy_node()
+    rollbacks, dt = node.sim.rollbacks, node.sim.dt
+    assert dt == 1.0 / 40.0 and node.sim.stiffness_every == 2
+
+    result = replay(path, progress=False, export_dir=tmp_path / "replayed")
+    assert result["resets"] == 1 and result["saves"] == 1 and result["cuts"] == 2, result
+    assert result["rollbacks"] == rollbacks > 0, result
+    assert result["wrench_max_n"] > 0.0 and result["topologies"] >= 3, result
+    assert result["wrench_max_deviation_n"] == 0.0 and result["surface_max_deviation_m"] == 0.0, result
+    assert result["topology_reproduced"] and result["cut_edges_recomputed_differently"] == 0, result
+    again = meshio.read(tmp_path / "replayed" / Path(saved["tet_mesh"]).name)
+    assert np.array_equal(again.points, meshio.read(saved["tet_mesh"]).points)  # the save, at the same step

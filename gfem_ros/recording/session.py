@@ -9,14 +9,21 @@ make a replay deterministic, because which pose a step used depends on thread ti
     /gfem/step/cut        PolygonStamped  a cut applied at the start of that step
     /gfem/step/cut_edges  std_msgs/String the edges that cut damaged, written right after it
                                           (JSON: {"edges": [[a, b], ...] node pairs, "t": [...]
-                                          where the cut crossed each, from node a)
-    /gfem/step/attach     std_msgs/String an anchor or tool-mode request applied at the start of
-                                          that step (JSON: {"op": "pin", "id", "center", "radius"},
-                                          {"op": "release", "id"}, {"op": "mode", "mode"})
+                                          where the cut crossed each, from node a, "direction",
+                                          "depth": its sweep)
+    /gfem/step/command    std_msgs/String any other request applied at the start of that step
+                                          (JSON: {"op": "pin", "id", "center", "radius"},
+                                          {"op": "release", "id"}, {"op": "mode", "mode"},
+                                          {"op": "reset"}, {"op": "dt", "dt"}, {"op":
+                                          "stiffness_every", "count"}, {"op": "save", "directory",
+                                          "stem"}); sessions before issue 19 wrote the first three
+                                          on /gfem/step/attach, which replay still reads
 
-and a metadata record "gfem" with the node's parameters (scene, resolution, rate, solver, ...).
-`replay` rebuilds that simulation, feeds it the step poses and cuts, and compares its wrench and
-surface with the recorded ones. Which edges a cut damages is a geometric decision on the
+The requests of a step are written in the order the step applied them (gfem_sim.commands), and
+a metadata record "gfem" holds the node's parameters at start-up (scene, resolution, rate,
+solver, ...); a parameter change that affects the simulation is one of the requests above.
+`replay` rebuilds that simulation, feeds it the step poses and requests in order, and compares
+its wrench and surface with the recorded ones. Which edges a cut damages is a geometric decision on the
 positions of that moment, which another CPU reproduces only to rounding: replay applies the
 recorded edges (the recorded topology) and counts the edges a recomputation disagrees with.
 """
@@ -39,7 +46,7 @@ from gfem_ros.recording.reader import read_messages, read_metadata, summary
 from gfem_ros.recording.writer import McapRecorder, RecordingError
 from gfem_ros.topics import MESH_QOS
 import gfem_sim
-from gfem_sim.commands import Pin, Release
+from gfem_sim.commands import Cut, Export, Pin, Release, Reset, SetStiffnessEvery, SetTimeStep, SetToolMode
 from gfem_sim.fem.fracture import CutEdges
 from gfem_sim.visual import build_visual_surface
 import msg_adapters as adapt
@@ -49,7 +56,8 @@ log = logging.getLogger("gfem")
 STEP_POSE = "/gfem/step/tool_pose"
 STEP_WRENCH = "/gfem/step/wrench"
 STEP_CUT = "/gfem/step/cut"
-STEP_ATTACH = "/gfem/step/attach"
+STEP_COMMAND = "/gfem/step/command"
+STEP_ATTACH = "/gfem/step/attach"  # sessions recorded before issue 19 (pin, release, mode)
 STEP_CUT_EDGES = "/gfem/step/cut_edges"
 METADATA = "gfem"
 RUN_METADATA = "gfem_run"
@@ -68,7 +76,7 @@ class SessionRecorder:
         self.mcap.add_metadata(METADATA, {k: repr(v) for k, v in parameters.items()})
         self._default_qos = QoSProfile(depth=10)
         for topic, type_name in ((STEP_POSE, "geometry_msgs/msg/PoseStamped"), (STEP_WRENCH, "geometry_msgs/msg/WrenchStamped"),
-                                 (STEP_CUT, "geometry_msgs/msg/PolygonStamped"), (STEP_ATTACH, "std_msgs/msg/String"),
+                                 (STEP_CUT, "geometry_msgs/msg/PolygonStamped"), (STEP_COMMAND, "std_msgs/msg/String"),
                                  (STEP_CUT_EDGES, "std_msgs/msg/String")):
             self.mcap.add_topic(topic, type_name, self._default_qos)
         self.error = None
@@ -92,11 +100,12 @@ class SessionRecorder:
         """The step records of one `Simulation.step` (see the module docstring)."""
         stamp = report.time
         now = time.time_ns()
-        for cut in report.cuts:
-            self.write(STEP_CUT, adapt.polygon_stamped_msg(cut.polyline, stamp, "world"), now)
-            self.write(STEP_CUT_EDGES, cut_edges_msg(sim.model.mesh, cut.edges), now)
-        for command in report.commands:
-            self.write(STEP_ATTACH, _attach_msg(command), now)
+        for request in report.requests:  # in the order applied
+            if isinstance(request, Cut):
+                self.write(STEP_CUT, adapt.polygon_stamped_msg(request.polyline, stamp, "world"), now)
+                self.write(STEP_CUT_EDGES, cut_edges_msg(sim.model.mesh, request), now)
+            else:
+                self.write(STEP_COMMAND, command_msg(request), now)
         self.write(STEP_POSE, adapt.pose_stamped_msg(report.tool_position, report.tool_orientation, stamp, "world"), now)
         force, torque = sim.local_model.force, sim.local_model.torque
         self.write(STEP_WRENCH, adapt.wrench_stamped_msg(force, torque, stamp, "world"), now)
@@ -153,21 +162,66 @@ class RunRecorder:
         self.mcap.close()
 
 
-def _attach_msg(command):
-    """An anchor/mode request (gfem_sim.commands) as a std_msgs/String holding JSON."""
+def command_msg(command) -> String:
+    """A request other than a cut (gfem_sim.commands) as a std_msgs/String holding JSON (json
+    writes floats exactly)."""
     if isinstance(command, Pin):
         data = {"op": "pin", "id": command.anchor_id, "center": [float(v) for v in command.center], "radius": command.radius}
     elif isinstance(command, Release):
         data = {"op": "release", "id": command.anchor_id}
-    else:
+    elif isinstance(command, SetToolMode):
         data = {"op": "mode", "mode": command.mode}
+    elif isinstance(command, Reset):
+        data = {"op": "reset"}
+    elif isinstance(command, SetTimeStep):
+        data = {"op": "dt", "dt": command.dt}
+    elif isinstance(command, SetStiffnessEvery):
+        data = {"op": "stiffness_every", "count": command.count}
+    elif isinstance(command, Export):
+        data = {"op": "save", "directory": command.directory, "stem": command.stem}
+    else:
+        raise TypeError(f"not a recordable request: {command!r}")
     return String(data=json.dumps(data))
 
 
-def cut_edges_msg(mesh, cut: CutEdges) -> String:
-    """The edges a cut damaged as a std_msgs/String holding JSON: node pairs (readable without
-    our edge numbering) and cut parameters (json writes floats exactly)."""
-    return String(data=json.dumps({"edges": mesh.edges[cut.edges].tolist(), "t": [float(t) for t in cut.parameters]}))
+def _apply_command(sim, text: str, export_dir) -> bool:
+    """Queue a recorded request (see `command_msg`) on `sim`; a save only with `export_dir`
+    (into it). True if it was a save."""
+    op = json.loads(text)
+    kind = op["op"]
+    if kind == "pin":
+        sim.pin(op["id"], op["center"], op["radius"])
+    elif kind == "release":
+        sim.release(op["id"])
+    elif kind == "mode":
+        sim.set_tool_mode(op["mode"])
+    elif kind == "reset":
+        sim.request_reset()
+    elif kind == "dt":
+        sim.set_time_step(op["dt"])
+    elif kind == "stiffness_every":
+        sim.set_stiffness_every(op["count"])
+    elif kind == "save":
+        if export_dir is not None:
+            sim.request_export(export_dir, op["stem"])
+        return True
+    else:
+        raise ValueError(f"unknown recorded request {kind!r}")
+    return False
+
+
+def cut_edges_msg(mesh, cut: Cut) -> String:
+    """The edges a cut damaged, and its sweep, as a std_msgs/String holding JSON: node pairs
+    (readable without our edge numbering) and cut parameters (json writes floats exactly)."""
+    edges = cut.edges
+    return String(data=json.dumps({"edges": mesh.edges[edges.edges].tolist(), "t": [float(t) for t in edges.parameters],
+                                   "direction": [float(v) for v in cut.direction], "depth": float(cut.depth)}))
+
+
+def cut_sweep_from_msg(text: str) -> tuple:
+    """(direction, depth) of a `cut_edges_msg` text; (None, None) in sessions that predate them."""
+    data = json.loads(text)
+    return data.get("direction"), data.get("depth")
 
 
 def cut_edges_from_msg(mesh, text: str) -> CutEdges:
@@ -181,17 +235,6 @@ def cut_edges_from_msg(mesh, text: str) -> CutEdges:
     if not np.array_equal(keys[ids], wanted):
         raise ValueError("recorded cut edges are not edges of this mesh (recorded with another scene or resolution?)")
     return CutEdges(ids, np.asarray(data["t"], dtype=np.float64))
-
-
-def _apply_attach(sim, text: str) -> None:
-    """Queue a recorded anchor/mode request (see `_attach_msg`) on `sim`."""
-    op = json.loads(text)
-    if op["op"] == "pin":
-        sim.pin(op["id"], op["center"], op["radius"])
-    elif op["op"] == "release":
-        sim.release(op["id"])
-    else:
-        sim.set_tool_mode(op["mode"])
 
 
 def _cdr(msg) -> bytes:
@@ -212,7 +255,7 @@ def session_parameters(path) -> dict:
     return {k: ast.literal_eval(v) for k, v in raw.items()}
 
 
-def replay(path, device: str = "cpu", progress: bool = True) -> dict:
+def replay(path, device: str = "cpu", progress: bool = True, export_dir=None) -> dict:
     """Re-run a recorded session from its step inputs and compare with what was recorded.
 
     Returns the max deviation of the step wrench [N] (absolute and relative to the largest
@@ -220,7 +263,10 @@ def replay(path, device: str = "cpu", progress: bool = True) -> dict:
     the step that preceded it in the file) and whether each recorded topology was reproduced;
     `cuts`, how many of them were applied as recorded (`cuts_with_recorded_edges`; sessions
     recorded before cut edges were recorded have none, and their cuts are recomputed) and by how
-    many edges recomputing those on the replayed state differs (`cut_edges_recomputed_differently`).
+    many edges recomputing those on the replayed state differs (`cut_edges_recomputed_differently`);
+    `resets` and `saves`, the recorded requests of those kinds; `rollbacks`, the diverged steps the
+    replay retook (a recorded session's rollbacks happen again, at the same steps). A save writes its files again,
+    at the same step and with the same names, only into `export_dir` (None: not written).
     """
     if run_arguments(path) is not None:
         raise ValueError(f"{path}: a `gfem run` session: replay it with gfem_app.replay (it re-runs the run)")
@@ -228,25 +274,31 @@ def replay(path, device: str = "cpu", progress: bool = True) -> dict:
     sim = parameters.simulation(session_parameters(path), dev)
     total = summary(path)["message_count"]
     wrench_dev, force_max, vertex_dev, frames, steps, topologies, topology_ok = 0.0, 0.0, 0.0, 0, 0, 0, True
-    cuts = {"cuts": 0, "cuts_with_recorded_edges": 0, "cut_edges_recomputed_differently": 0}
-    pending_cuts, pending_attach = [], []  # [polyline, recorded CutEdges or None], JSON texts
+    cuts = {"cuts": 0, "cuts_with_recorded_edges": 0, "cut_edges_recomputed_differently": 0, "resets": 0, "saves": 0}
+    # The next step's requests in recorded order: [polyline, CutEdges, direction, depth] of a cut
+    # (the last three None until its cut_edges record, or in old sessions), or a command's JSON.
+    pending = []
     last_report = time.monotonic()
     for i, (topic, _, _, data) in enumerate(read_messages(path)):
         if topic == STEP_CUT:
-            pending_cuts.append([adapt.polyline_from_msg(deserialize_message(data, PolygonStamped))[0], None])
-        elif topic == STEP_CUT_EDGES and pending_cuts:
-            pending_cuts[-1][1] = cut_edges_from_msg(sim.model.mesh, deserialize_message(data, String).data)
-        elif topic == STEP_ATTACH:
-            pending_attach.append(deserialize_message(data, String).data)
+            pending.append([adapt.polyline_from_msg(deserialize_message(data, PolygonStamped))[0], None, None, None])
+        elif topic == STEP_CUT_EDGES and pending and isinstance(pending[-1], list):
+            text = deserialize_message(data, String).data
+            pending[-1][1:] = [cut_edges_from_msg(sim.model.mesh, text), *cut_sweep_from_msg(text)]
+        elif topic in (STEP_COMMAND, STEP_ATTACH):
+            pending.append(deserialize_message(data, String).data)
         elif topic == STEP_POSE:
             position, quaternion, _, _ = adapt.pose_from_msg(deserialize_message(data, PoseStamped))
-            for polyline, edges in pending_cuts:
-                sim.cut(polyline, edges=edges)
-                cuts["cuts"] += 1
-                cuts["cuts_with_recorded_edges"] += edges is not None
-            for text in pending_attach:
-                _apply_attach(sim, text)
-            pending_cuts, pending_attach = [], []
+            for request in pending:
+                if isinstance(request, list):
+                    polyline, edges, direction, depth = request
+                    sim.cut(polyline, direction, depth, edges=edges)
+                    cuts["cuts"] += 1
+                    cuts["cuts_with_recorded_edges"] += edges is not None
+                else:
+                    cuts["saves"] += _apply_command(sim, request, export_dir)
+                    cuts["resets"] += json.loads(request)["op"] == "reset"
+            pending = []
             sim.set_tool_pose(position, quaternion)
             cuts["cut_edges_recomputed_differently"] += sim.step().cut_mismatches
             steps += 1
@@ -273,5 +325,5 @@ def replay(path, device: str = "cpu", progress: bool = True) -> dict:
         "session": str(path), "device": str(dev), "steps": steps, "surface_frames": frames, "topologies": topologies,
         "wrench_max_deviation_n": wrench_dev, "wrench_max_n": force_max,
         "wrench_max_relative_deviation": wrench_dev / force_max if force_max > 0 else 0.0,
-        "surface_max_deviation_m": vertex_dev, "topology_reproduced": topology_ok, **cuts,
+        "surface_max_deviation_m": vertex_dev, "topology_reproduced": topology_ok, "rollbacks": sim.rollbacks, **cuts,
     }
