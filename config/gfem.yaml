@@ -24,6 +24,7 @@ gfem:
     workspace_margin: 0.1
     max_pose_jump: 0.02
     max_stamp_lead: 0.5
+    max_stamp_age: 1.0
     cut_direction: [0.0, 0.0, -1.0]
     cut_depth: 0.02
     record: ''  # read-only

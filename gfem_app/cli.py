@@ -110,7 +110,7 @@ def _cmd_session(args) -> int:
                       + (f" (written again into {args.export_dir})" if args.export_dir and result["saves"] else ""))
         return 0 if ok else 1
     if args.command == "play":
-        result = play(args.session, rate=args.rate)
+        result = play(args.session, rate=args.rate, restamp=args.restamp)
         print(json.dumps(result))
         return 0
 
@@ -145,6 +145,8 @@ def main(argv=None) -> int:
     pl = sub.add_parser("play", help="publish a session's input topics with their original timing (ROS 2)")
     pl.add_argument("session")
     pl.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
+    pl.add_argument("--restamp", action="store_true",
+                    help="stamp each message now as it goes out (a node refuses poses older than its max_stamp_age)")
     v = sub.add_parser("view", help="show a session in Rerun (or --save it as .rrd)")
     v.add_argument("session")
     v.add_argument("--save", help="write a Rerun .rrd file instead of opening the viewer")

@@ -25,15 +25,21 @@ class PoseGate:
         hand motion as a jump.
     max_lead: [s] stamps further ahead of the node's clock are refused; stamps older than the
         last accepted one are refused (out of order). A zero stamp means unstamped: accepted.
+    max_age: [s] stamps further behind the node's clock are refused (a replayed or stalled
+        stream: a wrench answering it would carry a stale stamp); 0 turns the check off.
+    `refused` names the class of the last refusal ("too_old", "out_of_order", ...; "" when
+    the last pose was accepted), for counters.
     """
 
     def __init__(self, frame: str, bounds, margin: float = 0.1, max_jump: float = 0.02, max_lead: float = 0.5,
-                 settle: int = 20, quaternion_tol: float = 1e-2, max_speed: float = 2.0):
+                 settle: int = 20, quaternion_tol: float = 1e-2, max_speed: float = 2.0, max_age: float = 0.0):
         self.frame = frame
         self.lo, self.hi = (np.asarray(b, float) for b in bounds)
         self.margin, self.max_jump, self.max_lead, self.settle = float(margin), float(max_jump), float(max_lead), int(settle)
         self.quaternion_tol = float(quaternion_tol)
         self.max_speed = float(max_speed)
+        self.max_age = float(max_age)
+        self.refused = ""
         self.last_time = None
         self.last_position = None
         self.last_stamp = 0.0
@@ -42,21 +48,28 @@ class PoseGate:
 
     def check(self, position, quaternion, stamp: float, frame: str, now: float) -> tuple[bool, str]:
         """(accepted, reason) for a pose already mapped to the scene frame; `now` in seconds."""
+        ok, reason, self.refused = self._check(position, quaternion, stamp, frame, now)
+        return ok, reason
+
+    def _check(self, position, quaternion, stamp, frame, now) -> tuple[bool, str, str]:
         ok, reason = adapt.pose_is_valid(position, quaternion, self.quaternion_tol)
         if not ok:
-            return False, reason
+            return False, reason, "invalid"
         if frame and frame != self.frame:
-            return False, f"frame_id is {frame!r}; poses must be in {self.frame!r} (parameter pose_frame)"
+            return False, f"frame_id is {frame!r}; poses must be in {self.frame!r} (parameter pose_frame)", "frame"
         if stamp > 0.0:
             if stamp > now + self.max_lead:
-                return False, f"stamp is {stamp - now:.3f} s in the future (more than max_stamp_lead {self.max_lead:g} s)"
+                return False, f"stamp is {stamp - now:.3f} s in the future (more than max_stamp_lead {self.max_lead:g} s)", "future"
+            if self.max_age > 0.0 and stamp < now - self.max_age:
+                return False, (f"stamp is {now - stamp:.3f} s old (more than max_stamp_age {self.max_age:g} s; "
+                               "replaying a bag? gfem play --restamp)"), "too_old"
             if stamp < self.last_stamp:
-                return False, f"stamp is {self.last_stamp - stamp:.6f} s older than the last accepted pose (out of order)"
+                return False, f"stamp is {self.last_stamp - stamp:.6f} s older than the last accepted pose (out of order)", "out_of_order"
         p = np.asarray(position, float)
         outside = np.maximum(self.lo - p, p - self.hi).max()
         if outside > self.margin:
             return False, (f"position {np.round(p, 4).tolist()} m is {outside:.3f} m outside the scene "
-                           f"(more than workspace_margin {self.margin:g} m)")
+                           f"(more than workspace_margin {self.margin:g} m)"), "workspace"
         if self.last_position is not None:
             jump = float(np.linalg.norm(p - self.last_position))
             t = stamp if stamp > 0.0 else now
@@ -67,14 +80,15 @@ class PoseGate:
                 else:
                     self._candidate, self._candidate_count = p, 1
                 if self._candidate_count < self.settle:
-                    return False, f"position jumped {1e3 * jump:.1f} mm since the last pose (more than max_pose_jump {1e3 * self.max_jump:g} mm)"
+                    return False, (f"position jumped {1e3 * jump:.1f} mm since the last pose (more than max_pose_jump "
+                                   f"{1e3 * self.max_jump:g} mm)"), "jump"
                 self.resettled += 1  # it stayed there: a real move, not a glitch
         self._candidate, self._candidate_count = None, 0
         self.last_position = p
         self.last_time = stamp if stamp > 0.0 else now
         if stamp > 0.0:
             self.last_stamp = stamp
-        return True, ""
+        return True, "", ""
 
 
 def check_cut_line(polyline: np.ndarray, frame: str, world_frame: str, bounds, margin: float) -> str | None:

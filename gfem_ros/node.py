@@ -93,7 +93,7 @@ class GfemNode(Node):
             "poses_received": 0, "poses_rejected": 0, "cuts_received": 0, "cuts_rejected": 0, "cut_edges": 0,
             "wrenches_published": 0, "meshes_published": 0, "points_published": 0, "markers_published": 0,
             "non_finite_steps": 0, "resets": 0, "rollbacks": 0, "unrecovered_steps": 0, "cuts_missed": 0,
-            "pose_resettles": 0, "anchors_received": 0, "anchors_rejected": 0, "saves": 0,
+            "pose_resettles": 0, "poses_too_old": 0, "anchors_received": 0, "anchors_rejected": 0, "saves": 0,
         }
         self._step_ms = deque(maxlen=1000)
         self._local_ms = deque(maxlen=1000)
@@ -190,6 +190,8 @@ class GfemNode(Node):
         settled = self.gate.resettled
         ok, reason = self.gate.check(position, quaternion, stamp, frame, 1e-9 * self.get_clock().now().nanoseconds)
         if not ok:
+            if self.gate.refused == "too_old":
+                self.stats["poses_too_old"] += 1
             self._reject("poses_rejected", f"tool pose rejected: {reason}")
             return
         if self.gate.resettled != settled:
@@ -276,7 +278,8 @@ class GfemNode(Node):
 
     def _pose_gate(self) -> PoseGate:
         p = self.params
-        return PoseGate(p["pose_frame"], self.bounds, p["workspace_margin"], p["max_pose_jump"], p["max_stamp_lead"])
+        return PoseGate(p["pose_frame"], self.bounds, p["workspace_margin"], p["max_pose_jump"], p["max_stamp_lead"],
+                        max_age=p["max_stamp_age"])
 
     def _on_set_parameters(self, changes):
         for change in changes:
@@ -297,7 +300,7 @@ class GfemNode(Node):
             elif change.name == "max_force":
                 with self._haptic_lock:
                     self.haptic.max_force = float(change.value)
-            elif change.name in ("pose_frame", "workspace_margin", "max_pose_jump", "max_stamp_lead"):
+            elif change.name in ("pose_frame", "workspace_margin", "max_pose_jump", "max_stamp_lead", "max_stamp_age"):
                 last = self.gate.last_position
                 self.gate = self._pose_gate()
                 self.gate.last_position = last
@@ -412,9 +415,10 @@ class GfemNode(Node):
             with self._pose_lock:
                 pose = self._pose
             if pose is None:
-                position, quaternion, stamp = self.sim.tool.position, self.sim.tool.orientation, self._stamp()
-            else:
-                position, quaternion, stamp, arrival, seq = pose
+                # Nothing to answer yet: a wrench stamped with the node's clock would be followed by
+                # ones stamped with the device's, and the stamps would jump (back, if it lags).
+                continue
+            position, quaternion, stamp, arrival, seq = pose
             with self._haptic_lock:
                 force, torque = self.haptic.force(position, dt=self._haptic_rate.period)
             R = quaternion_to_matrix(quaternion)
@@ -422,7 +426,7 @@ class GfemNode(Node):
             msg = adapt.wrench_stamped_msg(scale * (R.T @ force), scale * (R.T @ torque), stamp, self.params["tool_frame"])
             self._publish(self.wrench_pub, msg)
             self.stats["wrenches_published"] += 1
-            if pose is not None and seq != answered:
+            if seq != answered:
                 answered = seq
                 self._latency_ms.append(1e3 * (time.monotonic() - arrival))
 

@@ -54,6 +54,8 @@ SPECS = [
     Spec("workspace_margin", 0.1, "poses farther than this outside the scene's bounds are refused [m]", (0.0, 10.0)),
     Spec("max_pose_jump", 0.02, "a pose farther than this from the last one is a glitch, refused [m]", (1e-4, 1.0)),
     Spec("max_stamp_lead", 0.5, "poses stamped further ahead of the node's clock are refused [s]", (0.0, 60.0)),
+    Spec("max_stamp_age", 1.0, "poses stamped further behind the node's clock are refused and counted [s] (0: off)",
+         (0.0, 3600.0)),
     Spec("cut_direction", [0.0, 0.0, -1.0], "a cut_line is swept along this direction (world frame)"),
     Spec("cut_depth", 0.02, "... over this depth [m]", (1e-4, 1.0)),
     Spec("record", "", "record the session to this MCAP path ('' = off); finished on SIGINT/SIGTERM", read_only=True),

@@ -208,13 +208,45 @@ def test_diagnostics_counters_restart_on_reset(ros, gfem):
     assert d["real_time_factor"] <= 1.1, d
 
 
+def _seconds(stamp) -> float:
+    return stamp.sec + 1e-9 * stamp.nanosec
+
+
+def test_no_wrench_before_the_first_accepted_pose_and_old_poses_are_refused(ros, gfem):
+    """Wrenches answer poses: none before the first accepted one (a node-clock stamp would
+    then jump to the device's), none for a pose older than max_stamp_age (counted); their
+    stamps are the poses' and never go back."""
+    dev = Device(ros, depth=0.0, stream=False)
+    try:
+        wait_for(lambda: dev.pose_pub.get_subscription_count() > 0 and gfem.wrench_pub.get_subscription_count() > 0, 30, "discovery")
+        wait_for(lambda: gfem.sim.steps > 5, 30, "steps without a pose")
+        time.sleep(0.5)
+        assert not dev.wrenches, "a wrench before any pose"
+        clock = dev.node.get_clock()
+        age = 2.0 * gfem.params["max_stamp_age"]
+        old = adapt.pose_stamped_msg([0.0, 0.0, 0.005], [0.0, 0.0, 0.0, 1.0], _seconds(clock.now().to_msg()) - age, "world")
+        dev.pose_pub.publish(old)
+        wait_for(lambda: gfem.stats["poses_too_old"] == 1, 10, "the old pose refused")
+        time.sleep(0.5)
+        d = gfem.diagnostics()
+        assert d["poses_too_old"] == 1 and d["poses_rejected"] == 1 and d["poses_received"] == 0, d
+        assert not dev.wrenches, "a wrench answering a refused pose"
+        started = _seconds(clock.now().to_msg())
+        dev.streaming.set()
+        wait_for(lambda: len(dev.wrenches) > 100, 30, "wrenches once poses come")
+    finally:
+        dev.close()
+    stamps = np.array([_seconds(m.header.stamp) for _, m in dev.wrenches])
+    assert stamps[0] >= started and np.all(np.diff(stamps) >= 0.0), "stamps of accepted poses, never going back"
+
+
 def test_bad_inputs_are_rejected_and_the_node_keeps_running(ros, gfem):
     from geometry_msgs.msg import PoseStamped
     from rclpy.parameter import Parameter
 
     dev = Device(ros, depth=0.0, stream=False)  # the bad poses must not be overwritten (depth 1)
     try:
-        wait_for(lambda: dev.pose_pub.get_subscription_count() > 0 and dev.wrenches, 30, "discovery")
+        wait_for(lambda: dev.pose_pub.get_subscription_count() > 0 and gfem.wrench_pub.get_subscription_count() > 0, 30, "discovery")
         bad = PoseStamped()
         bad.pose.position.x = float("nan")
         bad.pose.orientation.w = 1.0

@@ -20,7 +20,7 @@ Q = [0.0, 0.0, 0.0, 1.0]
 
 
 def test_pose_gate_refuses_each_bad_class_with_its_reason():
-    gate = PoseGate("world", BOUNDS, margin=0.1, max_jump=0.02, max_lead=0.5)
+    gate = PoseGate("world", BOUNDS, margin=0.1, max_jump=0.02, max_lead=0.5, max_age=2.0)
     now = 1000.0
     assert gate.check([0, 0, 0.01], Q, now, "world", now) == (True, "")
     cases = [
@@ -30,14 +30,19 @@ def test_pose_gate_refuses_each_bad_class_with_its_reason():
         ([0, 0, 0.01], Q, now, "camera", "frame_id"),
         ([0, 0, 0.01], Q, now + 5.0, "world", "future"),
         ([0, 0, 0.01], Q, now - 1.0, "world", "out of order"),
+        ([0, 0, 0.01], Q, now - 3.0, "world", "max_stamp_age"),
         ([1.0, 0, 0.0], Q, now, "world", "outside the scene"),
         ([0.04, 0, 0.01], Q, now, "world", "jumped"),
     ]
     for position, q, stamp, frame, reason in cases:
         ok, why = gate.check(position, q, stamp, frame, now)
         assert not ok and reason in why, (position, q, stamp, frame, why)
+        assert (gate.refused == "too_old") == (reason == "max_stamp_age"), (reason, gate.refused)
     assert gate.check([0.001, 0, 0.01], Q, now + 0.001, "", now)[0], "an unset frame_id and small steps pass"
     assert gate.check([0.002, 0, 0.01], Q, 0.0, "world", now)[0], "an unstamped pose passes"
+    assert gate.refused == ""
+    # Off (0): any age passes that is in order.
+    assert PoseGate("world", BOUNDS).check([0, 0, 0.01], Q, now - 3600.0, "world", now)[0]
 
 
 def test_pose_gate_takes_a_device_that_stays_away_as_a_real_move():
@@ -118,7 +123,7 @@ def test_node_refuses_bad_poses_and_cut_lines_over_the_middleware(ros):
     node, spinner = start_node(ros)
     dev = Device(ros, depth=-0.002, stream=False)
     try:
-        wait_for(lambda: dev.pose_pub.get_subscription_count() > 0 and dev.wrenches, 30, "discovery")
+        wait_for(lambda: dev.pose_pub.get_subscription_count() > 0 and node.wrench_pub.get_subscription_count() > 0, 30, "discovery")
         clock = dev.node.get_clock()
 
         def pose(p, stamp=None, frame="world", q=Q):

@@ -2,6 +2,7 @@
 the shipped bags replay to what they recorded (here and on another CPU), Rerun gets every frame,
 and a bag drives a node."""
 
+import json
 from pathlib import Path
 import signal
 import subprocess
@@ -192,11 +193,16 @@ def test_a_bag_drives_a_live_node(ros, ros_env):
     node, spinner = start_node(ros, mesh_publish_hz=0.0, marker_hz=0.0)
     try:
         bag = next(b for b in BAGS if b.stem == "cut")
-        player = subprocess.run([sys.executable, "-m", "gfem_app.cli", "play", str(bag), "--rate", "2.0"],
+        # --restamp: the bag's stamps are days old, and the node refuses poses older than max_stamp_age.
+        player = subprocess.run([sys.executable, "-m", "gfem_app.cli", "play", str(bag), "--rate", "2.0", "--restamp"],
                                 env=ros_env, capture_output=True, text=True, timeout=120)
         assert player.returncode == 0, player.stderr
+        played = json.loads(player.stdout.strip().splitlines()[-1])
+        assert played["restamped"] and 0.0 <= played["late_s"] <= played["max_late_s"]
         wait_for(lambda: node.stats["cuts_received"] >= 1, 10, "the bag's cut line")
-        assert node.stats["poses_received"] > 100
+        assert node.stats["poses_received"] > 100 and node.stats["poses_too_old"] == 0, node.stats
+        stamp = node._pose[2]  # the last accepted pose's: the player's clock, not the bag's
+        assert abs(stamp.sec + 1e-9 * stamp.nanosec - time.time()) < 30.0
         wait_for(lambda: node.sim.state.damaged_edge_count > 0, 10, "the cut applied")
     finally:
         spinner.shutdown()
@@ -295,3 +301,28 @@ def test_a_session_with_reset_cuts_anchors_rollbacks_and_changes_replays_exactly
     assert result["topology_reproduced"] and result["cut_edges_recomputed_differently"] == 0, result
     again = meshio.read(tmp_path / "replayed" / Path(saved["tet_mesh"]).name)
     assert np.array_equal(again.points, meshio.read(saved["tet_mesh"]).points)  # the save, at the same step
+
+
+def test_play_late_s_ignores_the_messages_it_skips(ros_env, tmp_path):
+    """A session whose last input comes 0.3 s in and whose last message (an output, not played)
+    5 s in: playing at speed 1 ends on time, so late_s is >= 0 and small, not -4.7 s."""
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.qos import QoSProfile
+    from rclpy.serialization import serialize_message
+
+    from gfem_ros.recording.player import play
+    from gfem_ros.recording.writer import McapRecorder
+
+    path = tmp_path / "session.mcap"
+    t0 = time.time_ns()
+    with McapRecorder(path) as rec:
+        rec.add_topic("/tool/measured_cp", "geometry_msgs/msg/PoseStamped", QoSProfile(depth=1))
+        rec.add_topic("/tool/contact_wrench", "geometry_msgs/msg/WrenchStamped", QoSProfile(depth=10))
+        for k in range(31):
+            rec.write("/tool/measured_cp", serialize_message(PoseStamped()), t0 + k * 10_000_000)
+        rec.write("/tool/contact_wrench", serialize_message(adapt.wrench_stamped_msg(np.zeros(3), np.zeros(3), 0.0, "tool")),
+                  t0 + 5_000_000_000)
+    result = play(path, progress=False)
+    assert result["messages"] == 31 and result["topics"] == ["/tool/measured_cp"]
+    # Sleeping until each message is due makes lateness >= 0; a 2-core CI machine may add tens of ms.
+    assert 0.0 <= result["late_s"] <= result["max_late_s"] < 0.5, result
