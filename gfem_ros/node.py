@@ -128,6 +128,11 @@ class GfemNode(Node):
             f"{p['rate_hz']:g} Hz simulation (dt {self.sim.dt:g} s), {p['haptic_rate_hz']:g} Hz wrench"
         )
 
+    def get_logger(self):
+        """The node's rcl logger, or once the context is shut down (SIGINT) the Python "gfem"
+        logger: rcl's would print "Failed to publish log message to rosout" instead of the line."""
+        return super().get_logger() if self.context.ok() else _AFTER_SHUTDOWN
+
     # -- recording -------------------------------------------------------------------------------
     def _start_recording(self, path: str, layout: str) -> None:
         try:
@@ -494,6 +499,32 @@ class GfemNode(Node):
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self._stamp()
         self._publish(self.diag_pub, msg)
+
+
+class _PythonLogger:
+    """The calls the node makes on an rcl logger, sent to the Python "gfem" logger."""
+
+    def __init__(self, name: str):
+        self._log = logging.getLogger(name)
+
+    def debug(self, message, **_):
+        self._log.debug(message)
+
+    def info(self, message, **_):
+        self._log.info(message)
+
+    def warning(self, message, **_):
+        self._log.warning(message)
+
+    warn = warning
+
+    def error(self, message, **_):
+        self._log.error(message)
+
+    fatal = error
+
+
+_AFTER_SHUTDOWN = _PythonLogger("gfem")
 
 
 def _faded(model):

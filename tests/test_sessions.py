@@ -56,21 +56,30 @@ def test_node_records_what_it_publishes(ros, tmp_path):
     assert sum(g in recorded for g in got) == len(got)
 
 
-def _recording_node(ros_env, path):
+def _recording_node(ros_env, path, stderr=subprocess.DEVNULL):
     return subprocess.Popen([sys.executable, "-m", "gfem_ros.node", "--ros-args", *sum((["-p", s] for s in SCENE), []),
-                             "-p", f"record:={path}"], env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                             "-p", f"record:={path}"], env=ros_env, stdout=subprocess.DEVNULL, stderr=stderr)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT])
 def test_a_stopped_node_leaves_a_readable_session(ros_env, tmp_path, sig):
+    """...and SIGINT or SIGTERM stop it cleanly: exit code 0, and on stderr only its log lines
+    (no "Failed to publish log message to rosout: publisher's context is invalid", no traceback)."""
     path = tmp_path / "session.mcap"
-    node = _recording_node(ros_env, path)
+    err = open(tmp_path / "stderr.txt", "w+")  # a file, not a pipe nobody drains
+    node = _recording_node(ros_env, path, stderr=err)
     try:
         wait_for(lambda: path.exists() and summary(path)["message_count"] > 20, 120, "a recording with messages")
         time.sleep(2.5)  # past a few 1 s chunk flushes
     finally:
         node.send_signal(sig)
-        node.wait(timeout=30)
+        code = node.wait(timeout=30)
+    if sig != signal.SIGKILL:
+        stderr = (tmp_path / "stderr.txt").read_text()
+        assert code == 0, stderr
+        assert f"session recorded to {path}" in stderr, stderr
+        for bad in ("rosout", "Failed", "Traceback", "ERROR", "Exception"):
+            assert bad not in stderr, stderr
     info = summary(path)
     messages = list(read_messages(path))
     assert messages and len(messages) == info["message_count"]
