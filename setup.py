@@ -10,7 +10,7 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(include=["gfem_sim*", "gfem_ros*", "gfem_app*", "msg_adapters*"]),
-    package_data={"gfem_sim.scenes": ["*.yaml"]},
+    package_data={"gfem_sim.scenes": ["*.yaml"], "gfem_ros.recording": ["definitions/*/msg/*"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),

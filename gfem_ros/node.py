@@ -149,6 +149,7 @@ class GfemNode(Node):
             topic = endpoint.topic_name  # resolved, as ros2 bag records it
             self.recorder.add_topic(topic, _type_name(endpoint.msg_type), endpoint.qos_profile)
             self._recorded[endpoint] = topic
+        self.recorder.add_topic(topics.TF, topics.TF_TYPE, topics.TF_QOS)
         self.get_logger().info(f"recording the session to {path}")
 
     def _record(self, endpoint, data) -> None:
@@ -204,6 +205,11 @@ class GfemNode(Node):
             self.get_logger().warning(f"the device stayed {self.gate.settle} poses away from the last accepted pose: "
                                       "taken as a real move (re-homed device?)", throttle_duration_sec=1.0)
         self.sim.set_tool_pose(position, quaternion)  # normalises the quaternion (the one place that does)
+        if self.recorder is not None:  # the tool's frame for viewers of the file (see topics.TF)
+            stamp = msg.header.stamp if (msg.header.stamp.sec or msg.header.stamp.nanosec) else self._stamp()
+            tf = adapt.tf_message_cdr([(self.params["world_frame"], self.params["tool_frame"], position,
+                                        quaternion / np.linalg.norm(quaternion))], stamp)
+            self.recorder.write(topics.TF, tf)
         with self._pose_lock:
             self._pose_seq += 1
             self._pose = (position, quaternion, msg.header.stamp, arrival, self._pose_seq)

@@ -16,7 +16,7 @@ from shape_msgs.msg import Mesh
 from visualization_msgs.msg import Marker
 
 __all__ = ["ANCHOR", "ANCHOR_QOS", "CUT_LINE", "CUT_QOS", "DIAGNOSTICS", "MESH_QOS", "POSE", "POSE_QOS", "SURFACE_MARKER",
-           "SURFACE_MESH", "SURFACE_POINTS", "Topic", "WRENCH"]
+           "SURFACE_MESH", "SURFACE_POINTS", "TF", "TF_QOS", "TF_TYPE", "Topic", "WRENCH"]
 
 # The device may publish best-effort or reliable: a best-effort reader accepts both; depth 1
 # because only the latest pose matters.
@@ -25,6 +25,8 @@ POSE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, histor
 CUT_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 # Late joiners (RViz, a recorder) get the current topology at once.
 MESH_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# tf2_ros's dynamic broadcaster QoS (reliable, volatile, depth 100), as `ros2 bag` records /tf.
+TF_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 # Anchor requests all count (pin, move, release), like cut lines.
 ANCHOR_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 
@@ -47,3 +49,7 @@ SURFACE_MESH = Topic("surface_mesh", Mesh, MESH_QOS)
 SURFACE_POINTS = Topic("surface_points", PointCloud2, 2)
 SURFACE_MARKER = Topic("surface_marker", Marker, 2, recorded=False)
 DIAGNOSTICS = Topic("/diagnostics", DiagnosticArray, 10)
+# world_frame -> tool_frame at each accepted pose: recorded in sessions, not published (the pinned
+# Jazzy wheels have no tf2_msgs to publish it with); a name and type, not a Topic (no class).
+TF = "/tf"
+TF_TYPE = "tf2_msgs/msg/TFMessage"

@@ -21,6 +21,7 @@ from .geometry import (
 from .marker import MarkerTriangles, marker_cdr, marker_msg, marker_triangles_from_cdr, marker_triangles_from_msg
 from .mesh import mesh_cdr, mesh_from_cdr, mesh_from_msg, mesh_msg
 from .pointcloud import pointcloud2_cdr, pointcloud2_msg, pointcloud2_points
+from .tf import tf_message_cdr, tf_message_from_cdr
 
 __all__ = [
     "AdapterError",
@@ -41,6 +42,8 @@ __all__ = [
     "pose_from_msg",
     "pose_is_valid",
     "pose_stamped_msg",
+    "tf_message_cdr",
+    "tf_message_from_cdr",
     "wrench_from_msg",
     "wrench_stamped_msg",
 ]

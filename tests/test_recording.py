@@ -177,6 +177,65 @@ def test_rerun_decodes_the_file_natively(tmp_path):
     assert len(poses) == 50 and poses[7][0] == pytest.approx([0.07, -0.14, 0.5])
 
 
+def _write_tf(path, count=5):
+    """A /tf stream (world -> tool) as the node records it; returns the translations."""
+    from gfem_ros.topics import TF, TF_QOS, TF_TYPE
+
+    moves = [[0.01 * i, -0.02, 0.005] for i in range(count)]
+    with McapRecorder(path) as rec:
+        rec.add_topic(TF, TF_TYPE, TF_QOS)
+        for i, p in enumerate(moves):
+            t = T0 + i * 1_000_000
+            rec.write(TF, adapt.tf_message_cdr([("world", "tool", p, [0.0, 0.0, 0.6, 0.8])], 1e-9 * t), t)
+    return moves
+
+
+def test_tf_is_recorded_as_rosbag2_would_with_the_real_type_hash(tmp_path):
+    """tf2_msgs is not in the pinned wheels: its definition ships with gfem. mcap_ros2 decodes
+    the bytes from the stored schema alone, and the stored hash is rosidl's for that definition
+    (the same computation gives the wheels' own hash for geometry_msgs/TransformStamped)."""
+    from rosidl_generator_type_description import calculate_type_hash
+
+    path = tmp_path / "tf.mcap"
+    moves = _write_tf(path)
+    with open(path, "rb") as fh:
+        decoded = [(ch, m) for _, ch, _, m in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages()]
+    assert len(decoded) == len(moves)
+    for (channel, msg), p in zip(decoded, moves):
+        (t,) = msg.transforms
+        assert (t.header.frame_id, t.child_frame_id) == ("world", "tool")
+        assert [t.transform.translation.x, t.transform.translation.y, t.transform.translation.z] == p
+        assert [t.transform.rotation.z, t.transform.rotation.w] == [0.6, 0.8]
+    shipped = json.loads((Path(metadata.__file__).parent / "definitions/tf2_msgs/msg/TFMessage.json").read_text())
+    assert calculate_type_hash(shipped["type_description_msg"]) == metadata.type_hash("tf2_msgs/msg/TFMessage")
+    assert channel.metadata["topic_type_hash"] == metadata.type_hash("tf2_msgs/msg/TFMessage")
+    wheel = json.loads((Path(sys.prefix) / "share/geometry_msgs/msg/TransformStamped.json").read_text())
+    assert calculate_type_hash(wheel["type_description_msg"]) == metadata.type_hash("geometry_msgs/msg/TransformStamped")
+    assert adapt.tf_message_from_cdr(adapt.tf_message_cdr([("a", "b", [1.0, 2.0, 3.0], [0.0, 0.0, 0.0, 1.0])], 2.5)) == [
+        ("a", "b", (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), 2.5)]
+    with pytest.raises(adapt.AdapterError, match="quaternion"):
+        adapt.tf_message_cdr([("a", "b", [0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0])])
+
+
+@pytest.mark.skipif(not (Path(sys.prefix) / "bin" / "rerun").exists(), reason="no rerun CLI in this environment")
+def test_rerun_draws_the_recorded_tf_natively(tmp_path):
+    from rerun.chunk import RrdReader
+
+    path, rrd = tmp_path / "tf.mcap", tmp_path / "tf.rrd"
+    moves = _write_tf(path)
+    run = subprocess.run([str(Path(sys.prefix) / "bin" / "rerun"), "mcap", "convert", str(path), "-o", str(rrd)],
+                         capture_output=True, timeout=120)
+    assert run.returncode == 0, run.stderr.decode()[-2000:]
+    got = {}
+    for chunk in RrdReader(rrd).stream():
+        batch = chunk.to_record_batch()
+        for name in ("Transform3D:parent_frame", "Transform3D:child_frame", "Transform3D:translation"):
+            if chunk.entity_path == "/tf" and name in batch.schema.names:
+                got.setdefault(name, []).extend(batch.column(name).to_pylist())
+    assert got["Transform3D:parent_frame"] == [["world"]] * len(moves) and got["Transform3D:child_frame"] == [["tool"]] * len(moves)
+    assert np.allclose([t[0] for t in got["Transform3D:translation"]], moves)  # float32 in Rerun
+
+
 @pytest.mark.parametrize("type_name", [
     "geometry_msgs/msg/PoseStamped", "shape_msgs/msg/Mesh", "sensor_msgs/msg/PointCloud2",
     "visualization_msgs/msg/Marker", "diagnostic_msgs/msg/DiagnosticArray", "geometry_msgs/msg/PolygonStamped",

@@ -29,6 +29,9 @@ _PRIMITIVES = frozenset(
     "bool byte char float32 float64 int8 uint8 int16 uint16 int32 uint32 int64 uint64 string".split()
 )
 _DELIMITER = "=" * 80 + "\n"
+# Types the node records but the pinned wheels do not install (tf2_msgs/TFMessage): their .msg
+# text and type description (.json, as rosidl generates it) ship with this package.
+_SHIPPED = Path(__file__).parent / "definitions"
 
 
 def _msg_path(type_name: str, ext: str) -> Path:
@@ -41,6 +44,8 @@ def _msg_path(type_name: str, ext: str) -> Path:
         # pip installs the ROS wheels' share/ under the environment's prefix without setting
         # AMENT_PREFIX_PATH (DESIGN.md, Dependencies): look there before giving up.
         share = Path(sys.prefix) / "share" / m[1]
+        if not (share / "msg").is_dir():
+            share = _SHIPPED / m[1]
         if not (share / "msg").is_dir():
             raise ValueError(
                 f"no package {m[1]!r} for {type_name!r}: set AMENT_PREFIX_PATH to the prefix holding share/{m[1]}"
