@@ -550,7 +550,21 @@ def prefer_short_gil_slices() -> None:
     sys.setswitchinterval(2e-4)
 
 
+def usage() -> str:
+    """`gfem_node --help`: how to start it, and every parameter with its default."""
+    lines = ["usage: gfem_node [--help] [--ros-args [--params-file FILE] [-p NAME:=VALUE ...] [-r FROM:=TO ...]]", "",
+             "The gfem simulation as a ROS 2 node (README: ROS 2 node). Parameters (default):"]
+    for spec in parameters.SPECS:
+        lines.append(f"  {spec.name} ({spec.default!r}{', read-only' if spec.read_only else ''}): {spec.description}")
+    return "\n".join(lines)
+
+
 def main(args=None):
+    argv = sys.argv[1:] if args is None else list(args)
+    own = argv[:argv.index("--ros-args")] if "--ros-args" in argv else argv  # what rclpy does not take
+    if "-h" in own or "--help" in own:
+        print(usage())
+        return
     logs.configure()
     prefer_short_gil_slices()
     rclpy.init(args=args)
