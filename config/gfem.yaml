@@ -29,6 +29,7 @@ gfem:
     cut_depth: 0.02
     record: ''  # read-only
     record_layout: file  # read-only
+    record_split_s: 0.0  # read-only
     stiffness_every: 1
     material: ''  # read-only; ductile: clay-like (dents stay)
     tool_mode: contact  # contact or brush (grab and drag what the tool touches)

@@ -1,4 +1,4 @@
-"""The `gfem` command line: run, bench, demo, replay, play, view (each subcommand's work is its own module).
+"""The `gfem` command line: run, bench, demo, replay, play, recover, view (each subcommand's work is its own module).
 
 Progress and Warp's compile messages go to stderr; with --json, stdout carries exactly one JSON
 object, so `gfem run cantilever --json | jq .tip_deflection_m` works.
@@ -19,6 +19,7 @@ from gfem_app.replay import replay
 from gfem_app.run import jsonable, run_scene, summary
 from gfem_app.view import to_rerun
 from gfem_ros.recording.player import play
+from gfem_ros.recording.recover import recover
 from gfem_sim import logs
 from gfem_sim.errors import GfemError
 from gfem_sim.fem.contact import TOOL_SHAPES
@@ -109,6 +110,9 @@ def _cmd_session(args) -> int:
                 print(f"  resets: {result['resets']}, saves: {result['saves']}"
                       + (f" (written again into {args.export_dir})" if args.export_dir and result["saves"] else ""))
         return 0 if ok else 1
+    if args.command == "recover":
+        print(json.dumps(recover(args.session)))
+        return 0
     if args.command == "play":
         result = play(args.session, rate=args.rate, restamp=args.restamp)
         print(json.dumps(result))
@@ -147,6 +151,8 @@ def main(argv=None) -> int:
     pl.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
     pl.add_argument("--restamp", action="store_true",
                     help="stamp each message now as it goes out (a node refuses poses older than its max_stamp_age)")
+    rc = sub.add_parser("recover", help="complete a recording cut short (summary, footer; a bag's metadata.yaml), in place")
+    rc.add_argument("session", help="session .mcap or rosbag2 folder")
     v = sub.add_parser("view", help="show a session in Rerun (or --save it as .rrd)")
     v.add_argument("session")
     v.add_argument("--save", help="write a Rerun .rrd file instead of opening the viewer")
@@ -156,7 +162,7 @@ def main(argv=None) -> int:
             return _cmd_run(args)
         if args.command == "demo":
             return _cmd_demo(args)
-        if args.command in ("replay", "play", "view"):
+        if args.command in ("replay", "play", "recover", "view"):
             return _cmd_session(args)
         return bench.main(args)
     except GfemError as exc:

@@ -120,7 +120,7 @@ class GfemNode(Node):
         self.sim.set_tool_mode(p["tool_mode"])
         self.recorder = None
         if p["record"]:
-            self._start_recording(p["record"], p["record_layout"])
+            self._start_recording(p["record"], p["record_layout"], p["record_split_s"])
         self.create_timer(1.0, self._publish_diagnostics)
         m = self.sim.model
         self.get_logger().info(
@@ -134,9 +134,11 @@ class GfemNode(Node):
         return super().get_logger() if self.context.ok() else _AFTER_SHUTDOWN
 
     # -- recording -------------------------------------------------------------------------------
-    def _start_recording(self, path: str, layout: str) -> None:
+    def _start_recording(self, path: str, layout: str, split_s: float) -> None:
+        if split_s > 0 and layout != "rosbag2":
+            raise GfemError(f"parameter record_split_s is {split_s:g}: splitting needs record_layout:=rosbag2 (a bag folder of pieces)")
         try:
-            self.recorder = SessionRecorder(path, self.params, layout)
+            self.recorder = SessionRecorder(path, self.params, layout, split_s)
         except FileExistsError:
             raise GfemError(f"parameter record: {path!r} exists; gfem_node does not overwrite recordings") from None
         except (RecordingError, OSError) as e:  # e.g. the disk is already full: simulate anyway

@@ -61,6 +61,8 @@ SPECS = [
     Spec("record", "", "record the session to this MCAP path ('' = off); finished on SIGINT/SIGTERM", read_only=True),
     Spec("record_layout", "file", "file: one .mcap; rosbag2: a folder with metadata.yaml, as ros2 bag writes",
          read_only=True, choices=("file", "rosbag2")),
+    Spec("record_split_s", 0.0, "rosbag2 layout: finish the .mcap piece and start the next every this many seconds "
+         "(0: one file); after a crash only the last piece needs `gfem recover`", (0.0, 86400.0), read_only=True),
     Spec("stiffness_every", 1, "refresh the contact stiffness every k steps (the force every step)", (1, 1000)),
     Spec("material", "", "named material replacing the scene's ('' = the scene's; ductile: clay-like, dents stay)",
          read_only=True, choices=("", *MATERIAL_PRESETS)),

@@ -177,6 +177,58 @@ def test_rerun_decodes_the_file_natively(tmp_path):
     assert len(poses) == 50 and poses[7][0] == pytest.approx([0.07, -0.14, 0.5])
 
 
+def _complete_for_standard_readers(file) -> bool:
+    """mcap's reader finds the summary, and `rerun mcap check` (where installed) passes."""
+    from mcap.exceptions import McapError
+
+    with open(file, "rb") as fh:
+        try:
+            s = make_reader(fh).get_summary()
+        except (McapError, ValueError):  # a cut file: the end is no footer
+            return False
+    rerun = Path(sys.prefix) / "bin" / "rerun"
+    checked = not rerun.exists() or subprocess.run([str(rerun), "mcap", "check", str(file)], capture_output=True,
+                                                   timeout=60).returncode == 0
+    return s is not None and s.statistics is not None and checked
+
+
+def test_split_bag_pieces_are_complete_and_recover_completes_a_cut_one(tmp_path, rng):
+    from gfem_ros.recording.recover import recover
+
+    bag = tmp_path / "bag"
+    written = [_wrench(i) for i in range(35)]  # (rclpy's CDR padding is whatever its buffer held)
+    with McapRecorder(bag, layout="rosbag2", split_seconds=1.0) as rec:
+        rec.add_metadata("gfem", {"scene": "'block'"})
+        rec.add_topic("tool/contact_wrench", "geometry_msgs/msg/WrenchStamped", QoSProfile(depth=10))
+        for i, data in enumerate(written):  # 3.5 s of log time: pieces of 10, 10, 10, 5
+            rec.write("/tool/contact_wrench", data, T0 + i * 100_000_000)
+    pieces = sorted(bag.glob("*.mcap"))
+    assert [p.name for p in pieces] == [f"bag_{k}.mcap" for k in range(4)]
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["relative_file_paths"] == [p.name for p in pieces] and [f["message_count"] for f in info["files"]] == [10, 10, 10, 5]
+    assert [f["starting_time"]["nanoseconds_since_epoch"] for f in info["files"]] == [T0 + k * 1_000_000_000 for k in range(4)]
+    for p in pieces:  # each one complete on its own, with the schema, channel and metadata again
+        assert _complete_for_standard_readers(p) and reader.read_metadata(p)["gfem"] == {"scene": "'block'"}
+    everything = list(read_messages(bag))
+    assert [d for _, _, _, d in everything] == written
+    # Cut the last piece anywhere past its header, as a SIGKILL leaves it: recover completes it
+    # with every message up to the cut, and rewrites metadata.yaml from the pieces.
+    last, original = pieces[-1], pieces[-1].read_bytes()
+    for cut in rng.integers(100, len(original) - 1, size=5):
+        last.write_bytes(original[:cut])
+        kept = list(read_messages(bag))
+        assert summary(bag)["truncated"] and not _complete_for_standard_readers(last)
+        report = recover(bag)
+        assert [f["truncated"] for f in report["files"]] == [False, False, False, True]
+        assert _complete_for_standard_readers(last) and list(read_messages(bag)) == kept
+        info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        assert info["message_count"] == len(kept) and info["relative_file_paths"] == [p.name for p in pieces]
+        assert info["topics_with_message_count"][0]["topic_metadata"]["type"] == "geometry_msgs/msg/WrenchStamped"
+    assert recover(bag)["files"][-1]["truncated"] is False  # a complete file is left as it is
+    with pytest.raises(ValueError, match="rosbag2"):
+        McapRecorder(tmp_path / "one.mcap", split_seconds=1.0)
+
+
 def _write_tf(path, count=5):
     """A /tf stream (world -> tool) as the node records it; returns the translations."""
     from gfem_ros.topics import TF, TF_QOS, TF_TYPE

@@ -342,3 +342,39 @@ def test_play_late_s_ignores_the_messages_it_skips(ros_env, tmp_path):
     assert result["messages"] == 31 and result["topics"] == ["/tool/measured_cp"]
     # Sleeping until each message is due makes lateness >= 0; a 2-core CI machine may add tens of ms.
     assert 0.0 <= result["late_s"] <= result["max_late_s"] < 0.5, result
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_split_session_killed_at_a_random_time_leaves_complete_pieces(ros_env, tmp_path, seed):
+    """record_split_s:=1: SIGKILL at a random time. Every finished piece opens with standard
+    readers as it is (mcap's summary, `rerun mcap check`) and metadata.yaml lists them; only the
+    last one (under 1 s of messages) needs `gfem recover`, which keeps every message in it."""
+    import yaml
+    from test_recording import _complete_for_standard_readers
+
+    bag = tmp_path / "session"
+    node = subprocess.Popen([sys.executable, "-m", "gfem_ros.node", "--ros-args", *sum((["-p", s] for s in SCENE), []),
+                             "-p", f"record:={bag}", "-p", "record_layout:=rosbag2", "-p", "record_split_s:=1.0"],
+                            env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        wait_for(lambda: (bag / "session_1.mcap").exists(), 120, "a first split")
+        time.sleep(np.random.default_rng(seed).uniform(0.0, 3.0))
+    finally:
+        node.kill()
+        node.wait(timeout=30)
+    pieces = sorted(bag.glob("*.mcap"), key=lambda p: int(p.stem.rsplit("_", 1)[1]))
+    finished, last = pieces[:-1], pieces[-1]
+    assert finished and all(_complete_for_standard_readers(p) for p in finished)
+    listed = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]["relative_file_paths"]
+    assert listed[:len(finished)] == [p.name for p in finished]  # written at the last split
+    assert not _complete_for_standard_readers(last) and summary(last)["truncated"], "the open piece, cut by the kill"
+    before = list(read_messages(bag))
+    recovered = subprocess.run([sys.executable, "-m", "gfem_app.cli", "recover", str(bag)], env=ros_env,
+                               capture_output=True, text=True, timeout=120)
+    assert recovered.returncode == 0, recovered.stderr
+    assert all(_complete_for_standard_readers(p) for p in pieces)
+    assert list(read_messages(bag)) == before and summary(bag)["message_count"] == len(before)
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["relative_file_paths"] == [p.name for p in pieces] and info["message_count"] == len(before)
+    span = info["files"][-1]["duration"]["nanoseconds"]
+    assert span < 1_000_000_000, "the last piece holds less than record_split_s of messages"

@@ -70,8 +70,8 @@ def _ns(t: float) -> int:
 class SessionRecorder:
     """The node's side: topics registered once, then raw bytes or messages written as they pass."""
 
-    def __init__(self, path, parameters: dict, layout: str = "file"):
-        self.mcap = McapRecorder(path, layout=layout)
+    def __init__(self, path, parameters: dict, layout: str = "file", split_seconds: float = 0.0):
+        self.mcap = McapRecorder(path, layout=layout, split_seconds=split_seconds)
         self.path = str(path)
         self.mcap.add_metadata(METADATA, {k: repr(v) for k, v in parameters.items()})
         self._default_qos = QoSProfile(depth=10)

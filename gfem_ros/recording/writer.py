@@ -81,6 +81,11 @@ class McapRecorder:
 
     layout "file": `path` is the .mcap file. layout "rosbag2": `path` is a new bag folder holding
     `<name>_0.mcap` and, after `close()`, `metadata.yaml`, as `ros2 bag record -s mcap -o path` makes.
+    split_seconds (rosbag2 layout only; 0: never), as `ros2 bag record --max-bag-duration`: once a
+    message's log time is that far past its piece's first, the piece is finished (summary and
+    footer: complete for any MCAP reader) and `<name>_1.mcap`, ... goes on, each with every schema,
+    channel and metadata record again; `metadata.yaml` is rewritten at each split, so after a
+    SIGKILL it lists the finished pieces, and only the last one needs `recover`.
     """
 
     def __init__(
@@ -92,9 +97,12 @@ class McapRecorder:
         compression: str = "none",
         library: str = LIBRARY,
         max_queue_bytes: int = 256 * 1024 * 1024,
+        split_seconds: float = 0.0,
     ):
         if layout not in ("file", "rosbag2"):
             raise ValueError(f"layout must be 'file' or 'rosbag2', not {layout!r}")
+        if split_seconds < 0 or (split_seconds > 0 and layout != "rosbag2"):
+            raise ValueError(f"split_seconds is {split_seconds}: >= 0, and > 0 only with layout 'rosbag2' (pieces of a bag folder)")
         if compression not in _COMPRESSION:
             raise ValueError(f"compression must be one of {sorted(_COMPRESSION)}, not {compression!r}")
         if not chunk_seconds > 0:
@@ -103,6 +111,8 @@ class McapRecorder:
         self.layout = layout
         self.chunk_seconds = float(chunk_seconds)
         self.max_queue_bytes = int(max_queue_bytes)
+        self.split_ns = int(round(float(split_seconds) * 1e9))
+        self._library, self._chunk_size, self._compression = library, int(chunk_size), _COMPRESSION[compression]
         if layout == "rosbag2":
             if self.path.exists():  # rosbag2 refuses an existing output folder too
                 raise FileExistsError(errno_codes.EEXIST, "bag folder already exists", str(self.path))
@@ -114,6 +124,10 @@ class McapRecorder:
         self._topics: dict[str, dict] = {}  # topic -> topic_metadata, as rosbag2 keeps it
         self._counts: collections.Counter = collections.Counter()
         self._start_ns = self._end_ns = None
+        self._pieces = [_piece(self.file.name)]  # per-file statistics for metadata.yaml; the last is open
+        self._records: list[tuple] = []  # the topic and metadata items written, replayed into each new piece
+        self._schemas: dict[str, int] = {}  # type -> schema id, topic -> channel id, in the open piece
+        self._channels: dict[str, int] = {}
         self._lock = threading.Condition()
         self._close_lock = threading.Lock()
         self._queue: collections.deque = collections.deque()
@@ -130,12 +144,7 @@ class McapRecorder:
         try:
             if layout == "rosbag2":
                 self.path.mkdir(parents=True)
-            self._stream = _open_output(self.file)
-            self._writer = Writer(
-                self._stream, chunk_size=int(chunk_size), compression=_COMPRESSION[compression]
-            )
-            self._writer.start(profile="ros2", library=library)
-            self._stream.flush()
+            self._open(self.file)
         except OSError as e:
             self._release()
             raise self._recording_error(e) from e
@@ -284,10 +293,38 @@ class McapRecorder:
             except OSError:
                 pass
 
+    def _open(self, file: Path) -> None:
+        self._stream = _open_output(file)
+        self._writer = Writer(self._stream, chunk_size=self._chunk_size, compression=self._compression)
+        self._writer.start(profile="ros2", library=self._library)
+        self._stream.flush()
+        self._schemas, self._channels = {}, {}
+
+    def _write_record(self, item) -> None:
+        if item[0] == "metadata":
+            self._writer.add_metadata(item[1], item[2])
+        else:
+            _, topic, type_name, schema, channel_meta = item
+            if type_name not in self._schemas:
+                self._schemas[type_name] = self._writer.register_schema(type_name, "ros2msg", schema)
+            self._channels[topic] = self._writer.register_channel(topic, "cdr", self._schemas[type_name], channel_meta)
+
+    def _split(self) -> None:
+        """Finish the open piece and go on in the next one (writer thread)."""
+        self._add_bag_metadata()
+        self._writer.finish()
+        self._stream.flush()
+        self._release()
+        self.file = self.path / f"{self.path.name}_{len(self._pieces)}.mcap"
+        self._pieces.append(_piece(self.file.name))
+        (self.path / "metadata.yaml").write_text(dump_yaml({"rosbag2_bagfile_information": self._bag_metadata()}))
+        self._open(self.file)
+        for item in self._records:
+            self._write_record(item)
+        self._writer.flush()
+
     def _run(self) -> None:
-        """Writer thread: drain the queue into mcap, flush chunks on time, stop on close."""
-        channels: dict[str, int] = {}
-        schemas: dict[str, int] = {}
+        """Writer thread: drain the queue into mcap, flush chunks on time, split, stop on close."""
         unflushed_since = None  # monotonic time of the oldest message not yet in the file
         while True:
             with self._lock:
@@ -302,21 +339,24 @@ class McapRecorder:
             try:
                 flush_now = False
                 for item in batch:
-                    if item[0] == "metadata":
-                        self._writer.add_metadata(item[1], item[2])
-                        flush_now = True
-                    elif item[0] == "topic":
-                        _, topic, type_name, schema, channel_meta = item
-                        if type_name not in schemas:
-                            schemas[type_name] = self._writer.register_schema(type_name, "ros2msg", schema)
-                        channels[topic] = self._writer.register_channel(topic, "cdr", schemas[type_name], channel_meta)
+                    if item[0] in ("metadata", "topic"):
+                        self._records.append(item)
+                        self._write_record(item)
+                        flush_now |= item[0] == "metadata"
                     else:
                         _, topic, log_ns, pub_ns, data = item
-                        self._writer.add_message(channels[topic], log_ns, data, pub_ns)
+                        piece = self._pieces[-1]
+                        if self.split_ns and piece["start"] is not None and log_ns - piece["start"] >= self.split_ns:
+                            self._split()
+                            piece, unflushed_since = self._pieces[-1], None
+                        self._writer.add_message(self._channels[topic], log_ns, data, pub_ns)
                         self._counts[topic] += 1
                         self.message_count += 1
                         self._start_ns = log_ns if self._start_ns is None else min(self._start_ns, log_ns)
                         self._end_ns = log_ns if self._end_ns is None else max(self._end_ns, log_ns)
+                        piece["start"] = log_ns if piece["start"] is None else min(piece["start"], log_ns)
+                        piece["end"] = log_ns if piece["end"] is None else max(piece["end"], log_ns)
+                        piece["count"] += 1
                         if unflushed_since is None:
                             unflushed_since = time.monotonic()
                 due = unflushed_since is not None and time.monotonic() - unflushed_since >= self.chunk_seconds
@@ -339,7 +379,6 @@ class McapRecorder:
         """rosbag2_storage::BagMetadata as yaml.hpp encodes it (version 9), keys in its order."""
         start = _NEVER_NS if self._start_ns is None else self._start_ns
         duration = 0 if self._start_ns is None else self._end_ns - self._start_ns
-        name = self.file.name
         return {
             "version": METADATA_VERSION,
             "storage_identifier": "mcap",
@@ -351,18 +390,24 @@ class McapRecorder:
             ],
             "compression_format": "",  # rosbag2 file/message compression: never with mcap chunks
             "compression_mode": "",
-            "relative_file_paths": [name],
+            "relative_file_paths": [p["path"] for p in self._pieces],
             "files": [
                 {
-                    "path": name,
-                    "starting_time": {"nanoseconds_since_epoch": start},
-                    "duration": {"nanoseconds": duration},
-                    "message_count": self.message_count,
+                    "path": p["path"],
+                    "starting_time": {"nanoseconds_since_epoch": _NEVER_NS if p["start"] is None else p["start"]},
+                    "duration": {"nanoseconds": 0 if p["start"] is None else p["end"] - p["start"]},
+                    "message_count": p["count"],
                 }
+                for p in self._pieces
             ],
             "custom_data": None,
             "ros_distro": os.environ.get("ROS_DISTRO") or ROS_DISTRO,
         }
 
-    def _add_bag_metadata(self) -> None:
+    def _add_bag_metadata(self) -> None:  # rosbag2 writes it into each file it closes
         self._writer.add_metadata("rosbag2", {"serialized_metadata": dump_yaml(self._bag_metadata())})
+
+
+def _piece(name: str) -> dict:
+    """One file of a bag: its name and the log times [ns] and count of its messages."""
+    return {"path": name, "start": None, "end": None, "count": 0}
