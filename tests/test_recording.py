@@ -288,6 +288,47 @@ def test_rerun_draws_the_recorded_tf_natively(tmp_path):
     assert np.allclose([t[0] for t in got["Transform3D:translation"]], moves)  # float32 in Rerun
 
 
+@pytest.mark.skipif(not (Path(sys.prefix) / "bin" / "rerun").exists(), reason="no rerun CLI in this environment")
+def test_what_rerun_draws_from_a_rosbag2_mcap_natively(tmp_path):
+    """The evidence behind docs/viewers.md: Rerun 0.41's ROS 2 decoders turn PoseStamped,
+    PointCloud2 and TFMessage into archetypes, but shape_msgs/Mesh, visualization_msgs/Marker
+    (TRIANGLE_LIST, ARROW) and WrenchStamped only into reflected `:message` columns (nothing
+    drawn). If this fails, Rerun learned a type, and the surface could be drawn from the file."""
+    from rerun.chunk import RrdReader
+    from visualization_msgs.msg import Marker
+
+    from gfem_ros.topics import TF, TF_QOS, TF_TYPE
+
+    V, F = _mesh()
+    arrow = Marker(type=Marker.ARROW, action=Marker.ADD)
+    arrow.header.frame_id = "tool"
+    arrow.scale.x, arrow.scale.y, arrow.color.a = 0.002, 0.004, 1.0
+    path, rrd = tmp_path / "types.mcap", tmp_path / "types.rrd"
+    with McapRecorder(path) as rec:
+        streams = {"/pose": ("geometry_msgs/msg/PoseStamped", _pose(0)),
+                   "/points": ("sensor_msgs/msg/PointCloud2", adapt.pointcloud2_cdr(V, 1.0, "world")),
+                   TF: (TF_TYPE, adapt.tf_message_cdr([("world", "tool", [0.0, 0.0, 0.01], [0.0, 0.0, 0.0, 1.0])], 1.0)),
+                   "/mesh": ("shape_msgs/msg/Mesh", adapt.mesh_cdr(V, F)),
+                   "/marker": ("visualization_msgs/msg/Marker", adapt.marker_cdr(V, F, stamp=1.0, frame_id="world")),
+                   "/arrow": ("visualization_msgs/msg/Marker", serialize_message(arrow)),
+                   "/wrench": ("geometry_msgs/msg/WrenchStamped", _wrench(1))}
+        for topic, (type_name, data) in streams.items():
+            rec.add_topic(topic, type_name, TF_QOS if topic == TF else QoSProfile(depth=10))
+            rec.write(topic, data, T0)
+    run = subprocess.run([str(Path(sys.prefix) / "bin" / "rerun"), "mcap", "convert", str(path), "-o", str(rrd)],
+                         capture_output=True, timeout=120)
+    assert run.returncode == 0, run.stderr.decode()[-2000:]
+    archetypes = {}
+    for chunk in RrdReader(rrd).stream():
+        names = chunk.to_record_batch().schema.names
+        archetypes.setdefault(chunk.entity_path, set()).update(
+            n.split(":")[0] for n in names if ":" in n and not n.startswith(("Mcap", "rerun.")))
+    assert "InstancePoses3D" in archetypes["/pose"] and "Points3D" in archetypes["/points"] and "Transform3D" in archetypes[TF]
+    for topic, type_name in (("/mesh", "shape_msgs.msg.Mesh"), ("/marker", "visualization_msgs.msg.Marker"),
+                             ("/arrow", "visualization_msgs.msg.Marker"), ("/wrench", "geometry_msgs.msg.WrenchStamped")):
+        assert archetypes[topic] == {type_name}, (topic, archetypes[topic])  # reflected, not drawn
+
+
 @pytest.mark.parametrize("type_name", [
     "geometry_msgs/msg/PoseStamped", "shape_msgs/msg/Mesh", "sensor_msgs/msg/PointCloud2",
     "visualization_msgs/msg/Marker", "diagnostic_msgs/msg/DiagnosticArray", "geometry_msgs/msg/PolygonStamped",
