@@ -239,6 +239,14 @@ def test_an_existing_recording_is_never_overwritten(ros, tmp_path):
     assert path.read_bytes() == b"precious"
 
 
+def test_splitting_needs_a_bag_folder(ros, tmp_path):
+    from gfem_sim.errors import GfemError
+
+    with pytest.raises(GfemError, match="record_split_s.*record_layout:=rosbag2"):
+        start_node(ros, record=str(tmp_path / "session.mcap"), record_split_s=1.0)
+    assert not (tmp_path / "session.mcap").exists()
+
+
 def test_missing_gpu_falls_back_to_cpu_with_a_warning(caplog):
     import warp as wp
 
