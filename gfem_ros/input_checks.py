@@ -46,6 +46,12 @@ class PoseGate:
         self._candidate, self._candidate_count = None, 0
         self.resettled = 0
 
+    def carry_over(self, previous: PoseGate) -> PoseGate:
+        """This gate (new limits) with the stream state of `previous`: the last accepted pose,
+        its time and stamp, so a parameter change neither forgets the order nor the jump origin."""
+        self.last_position, self.last_time, self.last_stamp = previous.last_position, previous.last_time, previous.last_stamp
+        return self
+
     def check(self, position, quaternion, stamp: float, frame: str, now: float) -> tuple[bool, str]:
         """(accepted, reason) for a pose already mapped to the scene frame; `now` in seconds."""
         ok, reason, self.refused = self._check(position, quaternion, stamp, frame, now)

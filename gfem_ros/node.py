@@ -314,9 +314,7 @@ class GfemNode(Node):
                 with self._haptic_lock:
                     self.haptic.max_force = float(change.value)
             elif change.name in ("pose_frame", "workspace_margin", "max_pose_jump", "max_stamp_lead", "max_stamp_age"):
-                last = self.gate.last_position
-                self.gate = self._pose_gate()
-                self.gate.last_position = last
+                self.gate = self._pose_gate().carry_over(self.gate)
         return SetParametersResult(successful=True)
 
     # -- simulation thread -----------------------------------------------------------------------

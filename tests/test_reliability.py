@@ -45,6 +45,16 @@ def test_pose_gate_refuses_each_bad_class_with_its_reason():
     assert PoseGate("world", BOUNDS).check([0, 0, 0.01], Q, now - 3600.0, "world", now)[0]
 
 
+def test_a_pose_gate_with_new_limits_keeps_the_stream_order():
+    """A node rebuilds its gate on a parameter change: the order and the jump origin go on."""
+    gate = PoseGate("world", BOUNDS, max_jump=0.02)
+    assert gate.check([0, 0, 0.01], Q, 1000.0, "world", 1000.0)[0]
+    again = PoseGate("world", BOUNDS, max_jump=0.01).carry_over(gate)
+    ok, why = again.check([0, 0, 0.01], Q, 999.0, "world", 1000.0)
+    assert not ok and "out of order" in why
+    assert not again.check([0.015, 0, 0.01], Q, 1000.0, "world", 1000.0)[0], "a jump from the carried-over pose"
+
+
 def test_pose_gate_takes_a_device_that_stays_away_as_a_real_move():
     gate = PoseGate("world", BOUNDS, max_jump=0.02, settle=20)
     assert gate.check([0, 0, 0.01], Q, 0.0, "world", 0.0)[0]
