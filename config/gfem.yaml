@@ -26,10 +26,12 @@ gfem:
     workspace_margin: 0.1
     max_pose_jump: 0.02
     max_stamp_lead: 0.5
+    max_stamp_age: 1.0
     cut_direction: [0.0, 0.0, -1.0]
     cut_depth: 0.02
     record: ''  # read-only
     record_layout: file  # read-only
+    record_split_s: 0.0  # read-only
     stiffness_every: 1
     material: ''  # read-only; ductile: clay-like (dents stay)
     tool_mode: contact  # contact or brush (grab and drag what the tool touches)

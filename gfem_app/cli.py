@@ -1,4 +1,4 @@
-"""The `gfem` command line: run, bench, demo, replay, play, view (each subcommand's work is its own module).
+"""The `gfem` command line: run, bench, demo, replay, play, recover, view (each subcommand's work is its own module).
 
 Progress and Warp's compile messages go to stderr; with --json, stdout carries exactly one JSON
 object, so `gfem run cantilever --json | jq .tip_deflection_m` works.
@@ -19,6 +19,7 @@ from gfem_app.replay import replay
 from gfem_app.run import jsonable, run_scene, summary
 from gfem_app.view import to_rerun
 from gfem_ros.recording.player import play
+from gfem_ros.recording.recover import recover
 from gfem_sim import logs
 from gfem_sim.errors import GfemError
 from gfem_sim.fem.contact import TOOL_SHAPES
@@ -90,7 +91,7 @@ def _cmd_session(args) -> int:
     if not Path(args.session).exists():
         raise GfemError(f"session {args.session!r} does not exist")
     if args.command == "replay":
-        result = replay(args.session, device=args.device)
+        result = replay(args.session, device=args.device, export_dir=args.export_dir)
         ok = result["wrench_max_relative_deviation"] <= args.tolerance and result["topology_reproduced"]
         result["tolerance"], result["reproduced"] = args.tolerance, ok
         if args.json:
@@ -105,9 +106,15 @@ def _cmd_session(args) -> int:
                       f"here differs by {result['cut_edges_recomputed_differently']} edges"
                       + ("" if result["cuts_with_recorded_edges"] == result["cuts"] else
                          " (the others were recomputed: the session holds no cut edges for them)"))
+            if result.get("resets") or result.get("saves"):
+                print(f"  resets: {result['resets']}, saves: {result['saves']}"
+                      + (f" (written again into {args.export_dir})" if args.export_dir and result["saves"] else ""))
         return 0 if ok else 1
+    if args.command == "recover":
+        print(json.dumps(recover(args.session)))
+        return 0
     if args.command == "play":
-        result = play(args.session, rate=args.rate)
+        result = play(args.session, rate=args.rate, restamp=args.restamp)
         print(json.dumps(result))
         return 0
 
@@ -138,9 +145,14 @@ def main(argv=None) -> int:
     r.add_argument("--json", action="store_true")
     r.add_argument("--tolerance", type=float, default=1e-6,
                    help="largest relative wrench deviation accepted (exit 1 above it; default 1e-6)")
+    r.add_argument("--export-dir", help="write the session's ~/save exports again into this folder, at the same steps")
     pl = sub.add_parser("play", help="publish a session's input topics with their original timing (ROS 2)")
     pl.add_argument("session")
     pl.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
+    pl.add_argument("--restamp", action="store_true",
+                    help="stamp each message now as it goes out (a node refuses poses older than its max_stamp_age)")
+    rc = sub.add_parser("recover", help="complete a recording cut short (summary, footer; a bag's metadata.yaml), in place")
+    rc.add_argument("session", help="session .mcap or rosbag2 folder")
     v = sub.add_parser("view", help="show a session in Rerun (or --save it as .rrd)")
     v.add_argument("session")
     v.add_argument("--save", help="write a Rerun .rrd file instead of opening the viewer")
@@ -150,7 +162,7 @@ def main(argv=None) -> int:
             return _cmd_run(args)
         if args.command == "demo":
             return _cmd_demo(args)
-        if args.command in ("replay", "play", "view"):
+        if args.command in ("replay", "play", "recover", "view"):
             return _cmd_session(args)
         return bench.main(args)
     except GfemError as exc:

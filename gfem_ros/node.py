@@ -83,15 +83,17 @@ class GfemNode(Node):
         self._pose_seq = 0
         self._record_failed = False
         self._record_error = ""
-        self._reset_request = None  # threading.Event the sim thread sets when done
-        self._save_request = None  # (threading.Event, result dict) the sim thread fills between steps
+        # Reset and save requests go into the simulation's queue (so a session records them as
+        # step events); the service waits on these, which the simulation thread serves in order.
+        self._resets = deque()  # threading.Event per queued reset
+        self._saves = deque()  # (threading.Event, result dict) per queued export
         self._stop = threading.Event()
         self._threads = []
         self.stats = {
             "poses_received": 0, "poses_rejected": 0, "cuts_received": 0, "cuts_rejected": 0, "cut_edges": 0,
             "wrenches_published": 0, "meshes_published": 0, "points_published": 0, "markers_published": 0,
             "non_finite_steps": 0, "resets": 0, "rollbacks": 0, "unrecovered_steps": 0, "cuts_missed": 0,
-            "pose_resettles": 0, "anchors_received": 0, "anchors_rejected": 0, "saves": 0,
+            "pose_resettles": 0, "poses_too_old": 0, "anchors_received": 0, "anchors_rejected": 0, "saves": 0,
         }
         self._step_ms = deque(maxlen=1000)
         self._local_ms = deque(maxlen=1000)
@@ -99,7 +101,9 @@ class GfemNode(Node):
         self._last_report = None
         self._sim_rate = FixedRate(p["rate_hz"])
         self._haptic_rate = FixedRate(p["haptic_rate_hz"])
-        self._first_step = None  # monotonic time of the first step: the real-time factor's origin
+        # Where the counters of this run start (the first step, then each reset): (monotonic time,
+        # sim deadline misses, haptic ticks, haptic deadline misses) then. None before the first step.
+        self._epoch = None
 
         sub = lambda t, callback: self.create_subscription(t.type, t.name, callback, t.qos)  # noqa: E731
         pub = lambda t: self.create_publisher(t.type, t.name, t.qos)  # noqa: E731
@@ -116,7 +120,7 @@ class GfemNode(Node):
         self.sim.set_tool_mode(p["tool_mode"])
         self.recorder = None
         if p["record"]:
-            self._start_recording(p["record"], p["record_layout"])
+            self._start_recording(p["record"], p["record_layout"], p["record_split_s"])
         self.create_timer(1.0, self._publish_diagnostics)
         m = self.sim.model
         self.get_logger().info(
@@ -124,10 +128,17 @@ class GfemNode(Node):
             f"{p['rate_hz']:g} Hz simulation (dt {self.sim.dt:g} s), {p['haptic_rate_hz']:g} Hz wrench"
         )
 
+    def get_logger(self):
+        """The node's rcl logger, or once the context is shut down (SIGINT) the Python "gfem"
+        logger: rcl's would print "Failed to publish log message to rosout" instead of the line."""
+        return super().get_logger() if self.context.ok() else _AFTER_SHUTDOWN
+
     # -- recording -------------------------------------------------------------------------------
-    def _start_recording(self, path: str, layout: str) -> None:
+    def _start_recording(self, path: str, layout: str, split_s: float) -> None:
+        if split_s > 0 and layout != "rosbag2":
+            raise GfemError(f"parameter record_split_s is {split_s:g}: splitting needs record_layout:=rosbag2 (a bag folder of pieces)")
         try:
-            self.recorder = SessionRecorder(path, self.params, layout)
+            self.recorder = SessionRecorder(path, self.params, layout, split_s)
         except FileExistsError:
             raise GfemError(f"parameter record: {path!r} exists; gfem_node does not overwrite recordings") from None
         except (RecordingError, OSError) as e:  # e.g. the disk is already full: simulate anyway
@@ -140,6 +151,7 @@ class GfemNode(Node):
             topic = endpoint.topic_name  # resolved, as ros2 bag records it
             self.recorder.add_topic(topic, _type_name(endpoint.msg_type), endpoint.qos_profile)
             self._recorded[endpoint] = topic
+        self.recorder.add_topic(topics.TF, topics.TF_TYPE, topics.TF_QOS)
         self.get_logger().info(f"recording the session to {path}")
 
     def _record(self, endpoint, data) -> None:
@@ -186,6 +198,8 @@ class GfemNode(Node):
         settled = self.gate.resettled
         ok, reason = self.gate.check(position, quaternion, stamp, frame, 1e-9 * self.get_clock().now().nanoseconds)
         if not ok:
+            if self.gate.refused == "too_old":
+                self.stats["poses_too_old"] += 1
             self._reject("poses_rejected", f"tool pose rejected: {reason}")
             return
         if self.gate.resettled != settled:
@@ -193,6 +207,11 @@ class GfemNode(Node):
             self.get_logger().warning(f"the device stayed {self.gate.settle} poses away from the last accepted pose: "
                                       "taken as a real move (re-homed device?)", throttle_duration_sec=1.0)
         self.sim.set_tool_pose(position, quaternion)  # normalises the quaternion (the one place that does)
+        if self.recorder is not None:  # the tool's frame for viewers of the file (see topics.TF)
+            stamp = msg.header.stamp if (msg.header.stamp.sec or msg.header.stamp.nanosec) else self._stamp()
+            tf = adapt.tf_message_cdr([(self.params["world_frame"], self.params["tool_frame"], position,
+                                        quaternion / np.linalg.norm(quaternion))], stamp)
+            self.recorder.write(topics.TF, tf)
         with self._pose_lock:
             self._pose_seq += 1
             self._pose = (position, quaternion, msg.header.stamp, arrival, self._pose_seq)
@@ -236,7 +255,9 @@ class GfemNode(Node):
 
     def _on_save(self, request, response):
         done, result = threading.Event(), {}
-        self._save_request = (done, result)
+        self._saves.append((done, result))  # before the request: the step that serves it finds it
+        stem = time.strftime(f"{self.sim.scene.name}-%Y%m%d-%H%M%S") + f"-{self.sim.steps:06d}"
+        self.sim.request_export(self.params["export_dir"], stem)
         if not self._wait_for_simulation(done):
             response.success, response.message = False, "save timed out (simulation thread busy or stopping)"
         elif "error" in result:
@@ -253,7 +274,8 @@ class GfemNode(Node):
 
     def _on_reset(self, request, response):
         done = threading.Event()
-        self._reset_request = done
+        self._resets.append(done)  # before the request: the step that serves it finds it
+        self.sim.request_reset()
         response.success = self._wait_for_simulation(done)
         response.message = "reset to the rest state" if response.success else "reset timed out (simulation thread busy or stopping)"
         return response
@@ -269,7 +291,8 @@ class GfemNode(Node):
 
     def _pose_gate(self) -> PoseGate:
         p = self.params
-        return PoseGate(p["pose_frame"], self.bounds, p["workspace_margin"], p["max_pose_jump"], p["max_stamp_lead"])
+        return PoseGate(p["pose_frame"], self.bounds, p["workspace_margin"], p["max_pose_jump"], p["max_stamp_lead"],
+                        max_age=p["max_stamp_age"])
 
     def _on_set_parameters(self, changes):
         for change in changes:
@@ -280,7 +303,9 @@ class GfemNode(Node):
             self.params[change.name] = change.value
             if change.name == "rate_hz":
                 self._sim_rate.set_rate(change.value)
-                self.sim.dt = 1.0 / change.value
+                self.sim.set_time_step(1.0 / change.value)  # at the next step: a recorded request
+            elif change.name == "stiffness_every":
+                self.sim.set_stiffness_every(change.value)
             elif change.name == "haptic_rate_hz":
                 self._haptic_rate.set_rate(change.value)
             elif change.name == "tool_mode":
@@ -288,10 +313,8 @@ class GfemNode(Node):
             elif change.name == "max_force":
                 with self._haptic_lock:
                     self.haptic.max_force = float(change.value)
-            elif change.name in ("pose_frame", "workspace_margin", "max_pose_jump", "max_stamp_lead"):
-                last = self.gate.last_position
-                self.gate = self._pose_gate()
-                self.gate.last_position = last
+            elif change.name in ("pose_frame", "workspace_margin", "max_pose_jump", "max_stamp_lead", "max_stamp_age"):
+                self.gate = self._pose_gate().carry_over(self.gate)
         return SetParametersResult(successful=True)
 
     # -- simulation thread -----------------------------------------------------------------------
@@ -311,12 +334,11 @@ class GfemNode(Node):
     def _simulate(self) -> None:
         next_points = next_marker = time.monotonic()
         while self._sim_rate.wait(self._stop):
-            if self._reset_request is not None:
-                self._do_reset()
-            if self._save_request is not None:
-                self._do_save()
-            self._first_step = self._first_step or time.monotonic()
+            epoch = (time.monotonic(), self._sim_rate.misses, self._haptic_rate.ticks, self._haptic_rate.misses)
+            self._epoch = self._epoch or epoch
             report = self.sim.step()
+            if report.reset:
+                self._restart(epoch)
             with self._haptic_lock:
                 if report.rolled_back:  # never render a diverged step: the force fades out instead
                     self.haptic.update(_faded(self.sim.local_model))
@@ -337,6 +359,8 @@ class GfemNode(Node):
             if report.cuts and report.cut_edges == 0:
                 self.stats["cuts_missed"] += len(report.cuts)
                 self.get_logger().warning("a cut line crossed no edge of the body", throttle_duration_sec=1.0)
+            for result in report.exports:
+                self._saved(result)
             if self.recorder is not None:
                 self.recorder.write_step(self.sim, report)  # before this step's surface frames
             self._step_ms.append(report.step_ms)
@@ -359,27 +383,33 @@ class GfemNode(Node):
                 self.stats["markers_published"] += 1
                 next_marker = max(next_marker + 1.0 / marker_hz, now)
 
-    def _do_reset(self) -> None:
-        done, self._reset_request = self._reset_request, None
-        self.sim.reset()
-        self._first_step = time.monotonic()  # the real-time factor restarts with the simulated time
+    def _restart(self, epoch) -> None:
+        """After a step that began with a reset: the run's counters restart with the simulated
+        time (steps, deadline misses, haptic ticks and rate, step times, divergences), so every
+        ratio on /diagnostics compares numbers of the same run. Input and output message counts
+        stay totals since start-up."""
+        self._epoch = epoch
+        for window in (self._step_ms, self._local_ms, self._latency_ms):
+            window.clear()
+        for key in ("rollbacks", "unrecovered_steps", "non_finite_steps", "cut_edges", "cuts_missed"):
+            self.stats[key] = 0
         with self._haptic_lock:
             self.haptic = HapticModel(max_force=self.params["max_force"])
-        self._publish_mesh()
         self.stats["resets"] += 1
-        done.set()
+        if self._resets:
+            self._resets.popleft().set()
 
-    def _do_save(self) -> None:
-        (done, result), self._save_request = self._save_request, None
-        stem = time.strftime(f"{self.sim.scene.name}-%Y%m%d-%H%M%S") + f"-{self.sim.steps:06d}"
-        try:
-            result.update(self.sim.export(self.params["export_dir"], stem))
+    def _saved(self, result: dict) -> None:
+        """A step wrote an export (or failed to): tell the waiting save service."""
+        if "error" in result:  # a full disk or a bad folder: said so, the simulation goes on
+            self.get_logger().error(result["error"])
+        else:
             self.stats["saves"] += 1
             self.get_logger().info(f"saved {result['tet_mesh']} and {result['surface']}")
-        except (OSError, GfemError) as e:  # a full disk or a bad folder: say so, keep simulating
-            result["error"] = f"save failed: {e}"
-            self.get_logger().error(result["error"])
-        done.set()
+        if self._saves:
+            done, waiting = self._saves.popleft()
+            waiting.update(result)
+            done.set()
 
     def _publish_mesh(self) -> None:
         vertices, triangles = self.sim.surface()
@@ -396,9 +426,10 @@ class GfemNode(Node):
             with self._pose_lock:
                 pose = self._pose
             if pose is None:
-                position, quaternion, stamp = self.sim.tool.position, self.sim.tool.orientation, self._stamp()
-            else:
-                position, quaternion, stamp, arrival, seq = pose
+                # Nothing to answer yet: a wrench stamped with the node's clock would be followed by
+                # ones stamped with the device's, and the stamps would jump (back, if it lags).
+                continue
+            position, quaternion, stamp, arrival, seq = pose
             with self._haptic_lock:
                 force, torque = self.haptic.force(position, dt=self._haptic_rate.period)
             R = quaternion_to_matrix(quaternion)
@@ -406,7 +437,7 @@ class GfemNode(Node):
             msg = adapt.wrench_stamped_msg(scale * (R.T @ force), scale * (R.T @ torque), stamp, self.params["tool_frame"])
             self._publish(self.wrench_pub, msg)
             self.stats["wrenches_published"] += 1
-            if pose is not None and seq != answered:
+            if seq != answered:
                 answered = seq
                 self._latency_ms.append(1e3 * (time.monotonic() - arrival))
 
@@ -416,7 +447,9 @@ class GfemNode(Node):
 
     def diagnostics(self) -> dict:
         """The numbers /diagnostics reports, as a dict (also used by the demo's summary)."""
-        elapsed = time.monotonic() - (self._first_step or time.monotonic())
+        started, sim_misses, haptic_ticks, haptic_misses = self._epoch or (time.monotonic(), 0, 0, 0)
+        elapsed = time.monotonic() - started
+        haptic_ticks = self._haptic_rate.ticks - haptic_ticks if self._epoch else 0
         step_ms = np.array(self._step_ms) if self._step_ms else np.zeros(1)
         latency = np.array(self._latency_ms) if self._latency_ms else np.full(1, np.nan)
         report = self._last_report
@@ -428,10 +461,10 @@ class GfemNode(Node):
             "step_ms_median": float(np.median(step_ms)),
             "step_ms_p99": float(np.percentile(step_ms, 99)),
             "local_model_ms_median": float(np.median(self._local_ms)) if self._local_ms else 0.0,
-            "deadline_misses": self._sim_rate.misses,
-            "haptic_ticks": self._haptic_rate.ticks,
-            "haptic_deadline_misses": self._haptic_rate.misses,
-            "haptic_rate_hz": self._haptic_rate.ticks / elapsed if elapsed > 0 else 0.0,
+            "deadline_misses": self._sim_rate.misses - sim_misses,
+            "haptic_ticks": haptic_ticks,
+            "haptic_deadline_misses": self._haptic_rate.misses - haptic_misses if self._epoch else 0,
+            "haptic_rate_hz": haptic_ticks / elapsed if elapsed > 0 else 0.0,
             "pose_to_wrench_ms_median": float(np.median(latency)),
             "pose_to_wrench_ms_p99": float(np.percentile(latency, 99)),
             # |b - A dv| / |b| of the last Newton iteration's linear solve: one multigrid cycle
@@ -474,6 +507,32 @@ class GfemNode(Node):
         self._publish(self.diag_pub, msg)
 
 
+class _PythonLogger:
+    """The calls the node makes on an rcl logger, sent to the Python "gfem" logger."""
+
+    def __init__(self, name: str):
+        self._log = logging.getLogger(name)
+
+    def debug(self, message, **_):
+        self._log.debug(message)
+
+    def info(self, message, **_):
+        self._log.info(message)
+
+    def warning(self, message, **_):
+        self._log.warning(message)
+
+    warn = warning
+
+    def error(self, message, **_):
+        self._log.error(message)
+
+    fatal = error
+
+
+_AFTER_SHUTDOWN = _PythonLogger("gfem")
+
+
 def _faded(model):
     """A local model the haptic loop must not render (it fades its last force to zero)."""
     return replace(model, force=np.full(3, np.nan))
@@ -491,7 +550,21 @@ def prefer_short_gil_slices() -> None:
     sys.setswitchinterval(2e-4)
 
 
+def usage() -> str:
+    """`gfem_node --help`: how to start it, and every parameter with its default."""
+    lines = ["usage: gfem_node [--help] [--ros-args [--params-file FILE] [-p NAME:=VALUE ...] [-r FROM:=TO ...]]", "",
+             "The gfem simulation as a ROS 2 node (README: ROS 2 node). Parameters (default):"]
+    for spec in parameters.SPECS:
+        lines.append(f"  {spec.name} ({spec.default!r}{', read-only' if spec.read_only else ''}): {spec.description}")
+    return "\n".join(lines)
+
+
 def main(args=None):
+    argv = sys.argv[1:] if args is None else list(args)
+    own = argv[:argv.index("--ros-args")] if "--ros-args" in argv else argv  # what rclpy does not take
+    if "-h" in own or "--help" in own:
+        print(usage())
+        return
     logs.configure()
     prefer_short_gil_slices()
     rclpy.init(args=args)

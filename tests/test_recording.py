@@ -177,6 +177,158 @@ def test_rerun_decodes_the_file_natively(tmp_path):
     assert len(poses) == 50 and poses[7][0] == pytest.approx([0.07, -0.14, 0.5])
 
 
+def _complete_for_standard_readers(file) -> bool:
+    """mcap's reader finds the summary, and `rerun mcap check` (where installed) passes."""
+    from mcap.exceptions import McapError
+
+    with open(file, "rb") as fh:
+        try:
+            s = make_reader(fh).get_summary()
+        except (McapError, ValueError):  # a cut file: the end is no footer
+            return False
+    rerun = Path(sys.prefix) / "bin" / "rerun"
+    checked = not rerun.exists() or subprocess.run([str(rerun), "mcap", "check", str(file)], capture_output=True,
+                                                   timeout=60).returncode == 0
+    return s is not None and s.statistics is not None and checked
+
+
+def test_split_bag_pieces_are_complete_and_recover_completes_a_cut_one(tmp_path, rng):
+    from gfem_ros.recording.recover import recover
+
+    bag = tmp_path / "bag"
+    written = [_wrench(i) for i in range(35)]  # (rclpy's CDR padding is whatever its buffer held)
+    with McapRecorder(bag, layout="rosbag2", split_seconds=1.0) as rec:
+        rec.add_metadata("gfem", {"scene": "'block'"})
+        rec.add_topic("tool/contact_wrench", "geometry_msgs/msg/WrenchStamped", QoSProfile(depth=10))
+        for i, data in enumerate(written):  # 3.5 s of log time: pieces of 10, 10, 10, 5
+            rec.write("/tool/contact_wrench", data, T0 + i * 100_000_000)
+    pieces = sorted(bag.glob("*.mcap"))
+    assert [p.name for p in pieces] == [f"bag_{k}.mcap" for k in range(4)]
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["relative_file_paths"] == [p.name for p in pieces] and [f["message_count"] for f in info["files"]] == [10, 10, 10, 5]
+    assert [f["starting_time"]["nanoseconds_since_epoch"] for f in info["files"]] == [T0 + k * 1_000_000_000 for k in range(4)]
+    for p in pieces:  # each one complete on its own, with the schema, channel and metadata again
+        assert _complete_for_standard_readers(p) and reader.read_metadata(p)["gfem"] == {"scene": "'block'"}
+    everything = list(read_messages(bag))
+    assert [d for _, _, _, d in everything] == written
+    # Cut the last piece anywhere past its header, as a SIGKILL leaves it: recover completes it
+    # with every message up to the cut, and rewrites metadata.yaml from the pieces.
+    last, original = pieces[-1], pieces[-1].read_bytes()
+    for cut in rng.integers(100, len(original) - 1, size=5):
+        last.write_bytes(original[:cut])
+        kept = list(read_messages(bag))
+        assert summary(bag)["truncated"] and not _complete_for_standard_readers(last)
+        report = recover(bag)
+        assert [f["truncated"] for f in report["files"]] == [False, False, False, True]
+        assert _complete_for_standard_readers(last) and list(read_messages(bag)) == kept
+        info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        assert info["message_count"] == len(kept) and info["relative_file_paths"] == [p.name for p in pieces]
+        assert info["topics_with_message_count"][0]["topic_metadata"]["type"] == "geometry_msgs/msg/WrenchStamped"
+    assert recover(bag)["files"][-1]["truncated"] is False  # a complete file is left as it is
+    with pytest.raises(ValueError, match="rosbag2"):
+        McapRecorder(tmp_path / "one.mcap", split_seconds=1.0)
+
+
+def _write_tf(path, count=5):
+    """A /tf stream (world -> tool) as the node records it; returns the translations."""
+    from gfem_ros.topics import TF, TF_QOS, TF_TYPE
+
+    moves = [[0.01 * i, -0.02, 0.005] for i in range(count)]
+    with McapRecorder(path) as rec:
+        rec.add_topic(TF, TF_TYPE, TF_QOS)
+        for i, p in enumerate(moves):
+            t = T0 + i * 1_000_000
+            rec.write(TF, adapt.tf_message_cdr([("world", "tool", p, [0.0, 0.0, 0.6, 0.8])], 1e-9 * t), t)
+    return moves
+
+
+def test_tf_is_recorded_as_rosbag2_would_with_the_real_type_hash(tmp_path):
+    """tf2_msgs is not in the pinned wheels: its definition ships with gfem. mcap_ros2 decodes
+    the bytes from the stored schema alone, and the stored hash is rosidl's for that definition
+    (the same computation gives the wheels' own hash for geometry_msgs/TransformStamped)."""
+    from rosidl_generator_type_description import calculate_type_hash
+
+    path = tmp_path / "tf.mcap"
+    moves = _write_tf(path)
+    with open(path, "rb") as fh:
+        decoded = [(ch, m) for _, ch, _, m in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages()]
+    assert len(decoded) == len(moves)
+    for (channel, msg), p in zip(decoded, moves):
+        (t,) = msg.transforms
+        assert (t.header.frame_id, t.child_frame_id) == ("world", "tool")
+        assert [t.transform.translation.x, t.transform.translation.y, t.transform.translation.z] == p
+        assert [t.transform.rotation.z, t.transform.rotation.w] == [0.6, 0.8]
+    shipped = json.loads((Path(metadata.__file__).parent / "definitions/tf2_msgs/msg/TFMessage.json").read_text())
+    assert calculate_type_hash(shipped["type_description_msg"]) == metadata.type_hash("tf2_msgs/msg/TFMessage")
+    assert channel.metadata["topic_type_hash"] == metadata.type_hash("tf2_msgs/msg/TFMessage")
+    wheel = json.loads((Path(sys.prefix) / "share/geometry_msgs/msg/TransformStamped.json").read_text())
+    assert calculate_type_hash(wheel["type_description_msg"]) == metadata.type_hash("geometry_msgs/msg/TransformStamped")
+    assert adapt.tf_message_from_cdr(adapt.tf_message_cdr([("a", "b", [1.0, 2.0, 3.0], [0.0, 0.0, 0.0, 1.0])], 2.5)) == [
+        ("a", "b", (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), 2.5)]
+    with pytest.raises(adapt.AdapterError, match="quaternion"):
+        adapt.tf_message_cdr([("a", "b", [0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0])])
+
+
+@pytest.mark.skipif(not (Path(sys.prefix) / "bin" / "rerun").exists(), reason="no rerun CLI in this environment")
+def test_rerun_draws_the_recorded_tf_natively(tmp_path):
+    from rerun.chunk import RrdReader
+
+    path, rrd = tmp_path / "tf.mcap", tmp_path / "tf.rrd"
+    moves = _write_tf(path)
+    run = subprocess.run([str(Path(sys.prefix) / "bin" / "rerun"), "mcap", "convert", str(path), "-o", str(rrd)],
+                         capture_output=True, timeout=120)
+    assert run.returncode == 0, run.stderr.decode()[-2000:]
+    got = {}
+    for chunk in RrdReader(rrd).stream():
+        batch = chunk.to_record_batch()
+        for name in ("Transform3D:parent_frame", "Transform3D:child_frame", "Transform3D:translation"):
+            if chunk.entity_path == "/tf" and name in batch.schema.names:
+                got.setdefault(name, []).extend(batch.column(name).to_pylist())
+    assert got["Transform3D:parent_frame"] == [["world"]] * len(moves) and got["Transform3D:child_frame"] == [["tool"]] * len(moves)
+    assert np.allclose([t[0] for t in got["Transform3D:translation"]], moves)  # float32 in Rerun
+
+
+@pytest.mark.skipif(not (Path(sys.prefix) / "bin" / "rerun").exists(), reason="no rerun CLI in this environment")
+def test_what_rerun_draws_from_a_rosbag2_mcap_natively(tmp_path):
+    """The evidence behind docs/viewers.md: Rerun 0.41's ROS 2 decoders turn PoseStamped,
+    PointCloud2 and TFMessage into archetypes, but shape_msgs/Mesh, visualization_msgs/Marker
+    (TRIANGLE_LIST, ARROW) and WrenchStamped only into reflected `:message` columns (nothing
+    drawn). If this fails, Rerun learned a type, and the surface could be drawn from the file."""
+    from rerun.chunk import RrdReader
+    from visualization_msgs.msg import Marker
+
+    from gfem_ros.topics import TF, TF_QOS, TF_TYPE
+
+    V, F = _mesh()
+    arrow = Marker(type=Marker.ARROW, action=Marker.ADD)
+    arrow.header.frame_id = "tool"
+    arrow.scale.x, arrow.scale.y, arrow.color.a = 0.002, 0.004, 1.0
+    path, rrd = tmp_path / "types.mcap", tmp_path / "types.rrd"
+    with McapRecorder(path) as rec:
+        streams = {"/pose": ("geometry_msgs/msg/PoseStamped", _pose(0)),
+                   "/points": ("sensor_msgs/msg/PointCloud2", adapt.pointcloud2_cdr(V, 1.0, "world")),
+                   TF: (TF_TYPE, adapt.tf_message_cdr([("world", "tool", [0.0, 0.0, 0.01], [0.0, 0.0, 0.0, 1.0])], 1.0)),
+                   "/mesh": ("shape_msgs/msg/Mesh", adapt.mesh_cdr(V, F)),
+                   "/marker": ("visualization_msgs/msg/Marker", adapt.marker_cdr(V, F, stamp=1.0, frame_id="world")),
+                   "/arrow": ("visualization_msgs/msg/Marker", serialize_message(arrow)),
+                   "/wrench": ("geometry_msgs/msg/WrenchStamped", _wrench(1))}
+        for topic, (type_name, data) in streams.items():
+            rec.add_topic(topic, type_name, TF_QOS if topic == TF else QoSProfile(depth=10))
+            rec.write(topic, data, T0)
+    run = subprocess.run([str(Path(sys.prefix) / "bin" / "rerun"), "mcap", "convert", str(path), "-o", str(rrd)],
+                         capture_output=True, timeout=120)
+    assert run.returncode == 0, run.stderr.decode()[-2000:]
+    archetypes = {}
+    for chunk in RrdReader(rrd).stream():
+        names = chunk.to_record_batch().schema.names
+        archetypes.setdefault(chunk.entity_path, set()).update(
+            n.split(":")[0] for n in names if ":" in n and not n.startswith(("Mcap", "rerun.")))
+    assert "InstancePoses3D" in archetypes["/pose"] and "Points3D" in archetypes["/points"] and "Transform3D" in archetypes[TF]
+    for topic, type_name in (("/mesh", "shape_msgs.msg.Mesh"), ("/marker", "visualization_msgs.msg.Marker"),
+                             ("/arrow", "visualization_msgs.msg.Marker"), ("/wrench", "geometry_msgs.msg.WrenchStamped")):
+        assert archetypes[topic] == {type_name}, (topic, archetypes[topic])  # reflected, not drawn
+
+
 @pytest.mark.parametrize("type_name", [
     "geometry_msgs/msg/PoseStamped", "shape_msgs/msg/Mesh", "sensor_msgs/msg/PointCloud2",
     "visualization_msgs/msg/Marker", "diagnostic_msgs/msg/DiagnosticArray", "geometry_msgs/msg/PolygonStamped",

@@ -20,7 +20,7 @@ Q = [0.0, 0.0, 0.0, 1.0]
 
 
 def test_pose_gate_refuses_each_bad_class_with_its_reason():
-    gate = PoseGate("world", BOUNDS, margin=0.1, max_jump=0.02, max_lead=0.5)
+    gate = PoseGate("world", BOUNDS, margin=0.1, max_jump=0.02, max_lead=0.5, max_age=2.0)
     now = 1000.0
     assert gate.check([0, 0, 0.01], Q, now, "world", now) == (True, "")
     cases = [
@@ -30,14 +30,29 @@ def test_pose_gate_refuses_each_bad_class_with_its_reason():
         ([0, 0, 0.01], Q, now, "camera", "frame_id"),
         ([0, 0, 0.01], Q, now + 5.0, "world", "future"),
         ([0, 0, 0.01], Q, now - 1.0, "world", "out of order"),
+        ([0, 0, 0.01], Q, now - 3.0, "world", "max_stamp_age"),
         ([1.0, 0, 0.0], Q, now, "world", "outside the scene"),
         ([0.04, 0, 0.01], Q, now, "world", "jumped"),
     ]
     for position, q, stamp, frame, reason in cases:
         ok, why = gate.check(position, q, stamp, frame, now)
         assert not ok and reason in why, (position, q, stamp, frame, why)
+        assert (gate.refused == "too_old") == (reason == "max_stamp_age"), (reason, gate.refused)
     assert gate.check([0.001, 0, 0.01], Q, now + 0.001, "", now)[0], "an unset frame_id and small steps pass"
     assert gate.check([0.002, 0, 0.01], Q, 0.0, "world", now)[0], "an unstamped pose passes"
+    assert gate.refused == ""
+    # Off (0): any age passes that is in order.
+    assert PoseGate("world", BOUNDS).check([0, 0, 0.01], Q, now - 3600.0, "world", now)[0]
+
+
+def test_a_pose_gate_with_new_limits_keeps_the_stream_order():
+    """A node rebuilds its gate on a parameter change: the order and the jump origin go on."""
+    gate = PoseGate("world", BOUNDS, max_jump=0.02)
+    assert gate.check([0, 0, 0.01], Q, 1000.0, "world", 1000.0)[0]
+    again = PoseGate("world", BOUNDS, max_jump=0.01).carry_over(gate)
+    ok, why = again.check([0, 0, 0.01], Q, 999.0, "world", 1000.0)
+    assert not ok and "out of order" in why
+    assert not again.check([0.015, 0, 0.01], Q, 1000.0, "world", 1000.0)[0], "a jump from the carried-over pose"
 
 
 def test_pose_gate_takes_a_device_that_stays_away_as_a_real_move():
@@ -126,7 +141,7 @@ def test_node_refuses_bad_poses_and_cut_lines_over_the_middleware(ros):
     node, spinner = start_node(ros)
     dev = Device(ros, depth=-0.002, stream=False)
     try:
-        wait_for(lambda: dev.pose_pub.get_subscription_count() > 0 and dev.wrenches, 30, "discovery")
+        wait_for(lambda: dev.pose_pub.get_subscription_count() > 0 and node.wrench_pub.get_subscription_count() > 0, 30, "discovery")
         clock = dev.node.get_clock()
 
         def pose(p, stamp=None, frame="world", q=Q):
@@ -240,6 +255,14 @@ def test_an_existing_recording_is_never_overwritten(ros, tmp_path):
     with pytest.raises(GfemError, match="does not overwrite"):
         start_node(ros, record=str(path))
     assert path.read_bytes() == b"precious"
+
+
+def test_splitting_needs_a_bag_folder(ros, tmp_path):
+    from gfem_sim.errors import GfemError
+
+    with pytest.raises(GfemError, match="record_split_s.*record_layout:=rosbag2"):
+        start_node(ros, record=str(tmp_path / "session.mcap"), record_split_s=1.0)
+    assert not (tmp_path / "session.mcap").exists()
 
 
 def test_missing_gpu_falls_back_to_cpu_with_a_warning(caplog):
