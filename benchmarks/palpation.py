@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from gfem_ros import motions as teleop
+from gfem_sim import motions as teleop
 import gfem_sim
 from gfem_sim.simulation import device_tool, Simulation
 

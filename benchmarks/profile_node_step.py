@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from gfem_ros import motions
+from gfem_sim import motions
 import gfem_sim
 from gfem_sim.kernels import prepare_kernels
 from gfem_sim.simulation import device_tool, Simulation

@@ -4,7 +4,7 @@
 
 Starts `gfem_node` as a subprocess (block scene, 1k tets, 50 Hz, recording its session to an
 MCAP in a temporary folder, so the recorder is soaked too) and, in this process, a device node
-that streams PoseStamped on `tool/measured_cp` at 1 kHz (a `gfem_ros.motions` motion,
+that streams PoseStamped on `tool/measured_cp` at 1 kHz (a `gfem_sim.motions` motion,
 best-effort depth 1, like a real device driver), sends a short random cut line across the
 block's top face every few seconds and calls `/gfem/reset` every minute or so (cuts accumulate
 damage: the reset keeps the body in one piece). It listens to `tool/contact_wrench` and
@@ -44,7 +44,7 @@ import time
 
 import numpy as np
 
-from gfem_ros.motions import position
+from gfem_sim.motions import position
 from gfem_ros.recording.reader import read_messages, summary
 import msg_adapters as adapt
 

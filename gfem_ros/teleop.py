@@ -2,7 +2,7 @@
 
     gfem_teleop --ros-args -p motion:=palpate -p depth:=0.003
 
-The motions (gfem_ros/motions.py) are written relative to a contact point on the tissue surface
+The motions (gfem_sim/motions.py) are written relative to a contact point on the tissue surface
 (default: the middle of the `block` scene's top face) for a sphere of `tool_radius`:
 
   hold     hover 5 mm above the surface
@@ -26,7 +26,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from gfem_ros.motions import MOTIONS, cut_polyline, position
+from gfem_sim.motions import MOTIONS, cut_polyline, position
 from gfem_ros.rate import FixedRate
 import msg_adapters as adapt
 

@@ -377,7 +377,7 @@ def test_node_step_on_cuda_matches_cpu():
     copies, checks reduced on the device) renders the CPU's force and local model: the force to
     1e-8 of its peak (float64; only the order of atomic sums differs), the stiffness to twice the
     pcg's stiffness tolerance (each device's is within it of the exact one)."""
-    from gfem_ros import motions
+    from gfem_sim import motions
     from gfem_sim.simulation import Simulation, device_tool
 
     scene = load_scene("block", resolution=2000)

@@ -321,7 +321,7 @@ def test_separate_processes_node_and_teleop(ros_env, tmp_path):
 
 
 def test_teleop_motions_are_smooth_and_touch_the_surface():
-    from gfem_ros import motions as teleop
+    from gfem_sim import motions as teleop
 
     t = np.linspace(0.0, 4.0, 4001)
     for motion in teleop.MOTIONS:

@@ -5,7 +5,7 @@ local model, cuts and cracks, timed step by step.
 
 Each scenario drives a `Simulation` built as `gfem_node` builds it (node defaults: 2 Newton
 iterations, contact ramp 0.5 h, the local contact model refreshed every step) with a scripted
-device (`gfem_ros.motions`, pure functions of time), at the node's dt:
+device (`gfem_sim.motions`, pure functions of time), at the node's dt:
 
     palpate  block: a 5 mm sphere 3 mm into the top face and out (2 s)
     cut      block: the sphere slides across the top; the line it traced is cut at 1.0 and 1.5 s
@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from gfem_app.bench.common import add_output_arguments, compute_quietly, device_name, log, write_outputs
-from gfem_ros import motions
+from gfem_sim import motions
 import gfem_sim
 from gfem_sim.kernels import prepare_kernels
 from gfem_sim.simulation import Simulation, device_tool
