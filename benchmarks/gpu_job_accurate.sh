@@ -6,6 +6,7 @@
 #   a   the cuda tests, the coarse Cholesky's cost, one-step errors at 35k (hanging sphere),
 #       the trajectory/metric charts at 35k (block press, cantilever)
 #   b   one-step errors at 160k (hanging sphere), then the CUDA-vs-CPU tests
+#   c   the cuda tests, the coarse Cholesky, one-step errors at 35k and 160k, in one call
 set -u
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-out}
@@ -30,5 +31,14 @@ case "$PART" in
       --reference mg_pcg_converged --device cuda --out "$OUT/onestep_160k_gpu.json" --markdown "$OUT/onestep_160k_gpu.md" 2>&1 | quiet | tail -n 12
     timeout 150 python3 -m pytest -q -p no:cacheprovider tests/test_solver.py tests/test_contact.py -k cuda 2>&1 \
       | quiet | tail -n 15 | tee "$OUT/pytest_cuda_vs_cpu.txt"
+    ;;
+  c)  # everything that matters most in one call (<= 8 min), for a short device budget
+    GFEM_TEST_DEVICE=cuda timeout 120 python3 -m pytest -q -p no:cacheprovider tests/test_device_solve.py tests/test_mg_pcg.py 2>&1 \
+      | quiet | tail -n 25 | tee "$OUT/pytest_cuda.txt"
+    timeout 30 python3 -m benchmarks.dense_cholesky --device cuda --counts 50,100 --out "$OUT/dense_cholesky_gpu.json" 2>&1 | quiet | tail -n 5
+    timeout 120 python3 -m gfem_app.bench onestep --scenes hanging_sphere --resolution 35k --configs mg,mg_pcg2,mg_pcg6,mg_pcg6_newton,pcg50,pcg200 \
+      --steps 10 --reference mg_pcg_converged --device cuda --out "$OUT/onestep_35k_gpu.json" --markdown "$OUT/onestep_35k_gpu.md" 2>&1 | quiet | tail -n 10
+    timeout 200 python3 -m gfem_app.bench onestep --scenes hanging_sphere --resolution 160k --configs mg,mg_pcg2,mg_pcg6,pcg200 \
+      --steps 10 --reference mg_pcg_converged --device cuda --out "$OUT/onestep_160k_gpu.json" --markdown "$OUT/onestep_160k_gpu.md" 2>&1 | quiet | tail -n 8
     ;;
 esac
