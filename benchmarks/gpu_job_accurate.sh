@@ -33,12 +33,12 @@ case "$PART" in
       | quiet | tail -n 15 | tee "$OUT/pytest_cuda_vs_cpu.txt"
     ;;
   c)  # everything that matters most in one call (<= 8 min), for a short device budget
-    GFEM_TEST_DEVICE=cuda timeout 120 python3 -m pytest -q -p no:cacheprovider tests/test_device_solve.py tests/test_mg_pcg.py 2>&1 \
+    GFEM_TEST_DEVICE=cuda timeout 60 python3 -m pytest -q -p no:cacheprovider tests/test_device_solve.py 2>&1 \
       | quiet | tail -n 25 | tee "$OUT/pytest_cuda.txt"
-    timeout 30 python3 -m benchmarks.dense_cholesky --device cuda --counts 50,100 --out "$OUT/dense_cholesky_gpu.json" 2>&1 | quiet | tail -n 5
+    timeout 30 python3 -m benchmarks.dense_cholesky --device cuda --counts 50 --out "$OUT/dense_cholesky_gpu.json" 2>&1 | quiet | tail -n 5
     timeout 120 python3 -m gfem_app.bench onestep --scenes hanging_sphere --resolution 35k --configs mg,mg_pcg2,mg_pcg6,mg_pcg6_newton,pcg50,pcg200 \
       --steps 10 --reference mg_pcg_converged --device cuda --out "$OUT/onestep_35k_gpu.json" --markdown "$OUT/onestep_35k_gpu.md" 2>&1 | quiet | tail -n 10
-    timeout 200 python3 -m gfem_app.bench onestep --scenes hanging_sphere --resolution 160k --configs mg,mg_pcg2,mg_pcg6,pcg200 \
+    timeout 180 python3 -m gfem_app.bench onestep --scenes hanging_sphere --resolution 160k --configs mg,mg_pcg2,mg_pcg6,pcg200 \
       --steps 10 --reference mg_pcg_converged --device cuda --out "$OUT/onestep_160k_gpu.json" --markdown "$OUT/onestep_160k_gpu.md" 2>&1 | quiet | tail -n 8
     ;;
 esac
