@@ -177,8 +177,25 @@ def test_rerun_decodes_the_file_natively(tmp_path):
     assert len(poses) == 50 and poses[7][0] == pytest.approx([0.07, -0.14, 0.5])
 
 
+def _opens_with_rosbags(file) -> bool:
+    """rosbags (a reader many ROS users open bags with, independent of mcap and rosbag2) opens the
+    file on its own and deserialises every message with its Jazzy type store."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import get_typestore, Stores
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    try:
+        with Reader(file) as bag:
+            for connection, _, data in bag.messages():
+                store.deserialize_cdr(data, connection.msgtype)
+    except Exception:  # noqa: BLE001 - any failure to open or decode is "does not open"
+        return False
+    return True
+
+
 def _complete_for_standard_readers(file) -> bool:
-    """mcap's reader finds the summary, and `rerun mcap check` (where installed) passes."""
+    """mcap's reader finds the summary, rosbags opens it, and `rerun mcap check` (where installed)
+    passes."""
     from mcap.exceptions import McapError
 
     with open(file, "rb") as fh:
@@ -186,6 +203,8 @@ def _complete_for_standard_readers(file) -> bool:
             s = make_reader(fh).get_summary()
         except (McapError, ValueError):  # a cut file: the end is no footer
             return False
+    if not _opens_with_rosbags(file):
+        return False
     rerun = Path(sys.prefix) / "bin" / "rerun"
     checked = not rerun.exists() or subprocess.run([str(rerun), "mcap", "check", str(file)], capture_output=True,
                                                    timeout=60).returncode == 0
