@@ -72,7 +72,8 @@ class Control:
     (zeros: clamped). Only the entries of fixed nodes are read.
     external_force: force applied to each node besides gravity [N], shape (node_count,), vec3d.
     tools: rigid tools (contact.Tool) at their pose for the END of the step (backward Euler:
-    the contact is evaluated where the tool will be); set with `set_tools`.
+    the contact is evaluated where the tool will be); set with `set_tools`, which also takes
+    their poses at the START of the step (friction carries sticking nodes along that motion).
     springs: anchor and grab springs (attachments.py) with their end-of-step targets; set with
     `set_springs`. Fixed-size device arrays (capacity: one per node plus the grab's), so a
     captured CUDA graph stays valid while their contents change.
@@ -84,6 +85,8 @@ class Control:
         self.tool_data = wp.zeros(MAX_TOOLS, dtype=ToolData, device=model.device)
         self.tool_count = 0
         self.tools = []
+        self.friction = False
+        """Whether any tool has friction (mu > 0): the step then adds the friction terms."""
         capacity = 2 * model.node_count  # a node may be both anchored and grabbed
         self.spring_node = wp.zeros(capacity, dtype=wp.int32, device=model.device)
         self.spring_target = wp.zeros(capacity, dtype=wp.vec3d, device=model.device)
@@ -109,17 +112,24 @@ class Control:
         self.spring_count = k
         self.grab = grab if grab is not None and len(grab.nodes) else None
 
-    def set_tools(self, tools) -> None:
-        """The tools of the next step (at most MAX_TOOLS), with their end-of-step poses."""
+    def set_tools(self, tools, previous=None) -> None:
+        """The tools of the next step (at most MAX_TOOLS), with their end-of-step poses;
+        `previous`: the same tools at the start of the step (a list as long, None entries or
+        None: not moving), whose motion friction carries sticking nodes along."""
         tools = list(tools)
         if len(tools) > MAX_TOOLS:
             raise ValueError(f"at most {MAX_TOOLS} tools, got {len(tools)}")
+        previous = [None] * len(tools) if previous is None else list(previous)
+        if len(previous) != len(tools):
+            raise ValueError(f"previous has {len(previous)} tools, tools {len(tools)}: they must match")
         host = wp.zeros(MAX_TOOLS, dtype=ToolData, device="cpu")
         if tools:
-            host = wp.array([t.data() for t in tools] + [ToolData()] * (MAX_TOOLS - len(tools)), dtype=ToolData, device="cpu")
+            data = [t.data(start) for t, start in zip(tools, previous)]
+            host = wp.array(data + [ToolData()] * (MAX_TOOLS - len(tools)), dtype=ToolData, device="cpu")
         wp.copy(self.tool_data, host)
         self.tool_count = len(tools)
         self.tools = tools
+        self.friction = any(t.friction > 0.0 for t in tools)
 
     def set_fixed_velocity(self, velocity) -> None:
         """One velocity [m/s] (3,) for all Dirichlet nodes, or one per node (node_count, 3)."""

@@ -5,6 +5,7 @@
 
 Moving the tool by dp pushes the contact nodes by K_c dp; the tissue answers within one step by
 dx = dt^2 A^-1 K_c dp (A the step's system matrix), so the force changes by -sum K_c (dp - dx).
+With friction K_c includes its Hessian: sticking nodes are dragged along tangentially.
 The solves reuse the solver's matrix and, for the multigrid, its hierarchy as preconditioner.
 """
 
@@ -16,7 +17,7 @@ import numpy as np
 import warp as wp
 
 from gfem_sim.errors import SolverError
-from gfem_sim.fem.contact import contact_node_stiffness
+from gfem_sim.fem.contact import contact_node_stiffness, friction_node_stiffness
 from gfem_sim.haptics.rendering import LocalContactModel
 from gfem_sim.linalg import sparse as linalg
 from gfem_sim.linalg.hierarchy import build_hierarchy
@@ -130,6 +131,11 @@ class LocalContactSolver:
         points = wp.zeros(n, dtype=wp.vec3d, device=device)
         wp.launch(contact_node_stiffness, dim=n, inputs=[state.positions, model.contact_area, model.fixed, control.tool_data, tool],
                   outputs=[Kc, points], device=device)
+        friction = self.solver.friction_reference(state)
+        if friction is not None and control.tools[tool].friction > 0.0:  # sticking nodes follow the tool tangentially
+            wp.launch(friction_node_stiffness, dim=n, inputs=[state.positions, friction[0], model.contact_area, model.fixed,
+                                                              control.tool_data, tool, friction[1]],
+                      outputs=[Kc, points], device=device)
         Kc_np = self.solver.host.to_host("Kc", Kc)  # pinned buffers, rewritten at the next call
         points_np = self.solver.host.to_host("points", points)
         if control.grab is not None and tool == 0:  # grabbed nodes: d(spring force)/d(tool motion) = k I

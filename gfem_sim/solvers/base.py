@@ -13,7 +13,7 @@ import warp as wp
 
 from gfem_sim.errors import SolverError
 from gfem_sim.fem.attachments import accumulate_attachments
-from gfem_sim.fem.contact import accumulate_contact, contact_wrench
+from gfem_sim.fem.contact import accumulate_contact, accumulate_friction, contact_wrench, friction_wrench
 from gfem_sim.fem.elasticity import evaluate_elements
 from gfem_sim.host_copy import HostCopies
 from gfem_sim.state import Control, State
@@ -52,6 +52,10 @@ class Solver:
         self.graphs_pending = set()
         """Graph keys seen once, captured at their next use."""
         self.last_newton_iterations = 0
+        self.step_start = wp.zeros(n, dtype=wp.vec3d, device=device)
+        """Node positions at the start of the last step with friction [m], (node_count,), vec3d:
+        what its friction measured slip from (for the wrench and the local contact model)."""
+        self._friction_step = None  # (state_out, dt) of the last step with friction
 
     # -- the step ------------------------------------------------------------------------------
     def step(self, state_in: State, state_out: State, control: Control, dt: float) -> None:
@@ -60,10 +64,12 @@ class Solver:
             raise SolverError(f"dt is {dt} s; it must be > 0")
         self.notify_damage(state_in)
         state_out.damage_version = state_in.damage_version  # host-side bookkeeping, outside any graph
+        self._friction_step = (state_out, float(dt)) if self.has_friction and control.friction else None
         if not self.use_cuda_graph:
             self._step(state_in, state_out, control, dt)
             return
-        key = (state_in.positions.ptr, state_out.positions.ptr, id(control), control.tool_count, control.spring_count > 0, float(dt))
+        key = (state_in.positions.ptr, state_out.positions.ptr, id(control), control.tool_count, control.spring_count > 0,
+               control.friction, float(dt))
         graph = self.graphs.get(key)
         if graph is None:
             # Warp's default module loading: on drivers >= CUDA 12.3 a module loads when first
@@ -77,6 +83,17 @@ class Solver:
 
     def _step(self, state_in: State, state_out: State, control: Control, dt: float) -> None:
         raise NotImplementedError
+
+    #: Whether this solver's steps include the tools' friction (the implicit ones do; a step with
+    #: friction copies its start positions into `step_start`).
+    has_friction = False
+
+    def friction_reference(self, state: State):
+        """(start positions, dt) of the step that produced `state`, if it was this solver's last
+        step and had friction: what friction at `state` is measured against; else None."""
+        if self._friction_step is not None and self._friction_step[0] is state:
+            return self.step_start, self._friction_step[1]
+        return None
 
     def _after_replay(self) -> None:
         """Host bookkeeping a replayed graph skipped."""
@@ -131,11 +148,28 @@ class Solver:
                 device=model.device,
             )
 
+    def _friction(self, x, step, blocks, control) -> None:
+        """Friction potential, force and (dt^2-scaled) stiffness of `control`'s tools at x, for
+        the step `step` = (start positions, dt); nothing without friction."""
+        if step is None or control is None or not (control.tool_count and control.friction):
+            return
+        model = self.model
+        x_start, dt = step
+        wp.launch(
+            accumulate_friction,
+            dim=model.node_count,
+            inputs=[x, x_start, model.contact_area, model.fixed, model.diag_index, control.tool_data, control.tool_count,
+                    float(dt), float(dt) * float(dt)],
+            outputs=[self.energy, self.f_int, blocks],
+            device=model.device,
+        )
+
     #: Whether element Hessians are clamped to SPD in the next evaluation (implicit solvers set it).
     _project = True
 
-    def _evaluate(self, x, w, hessian_scale, blocks, control=None):
-        """Elastic (and, with a control holding tools, contact) energy, force, K w and K blocks."""
+    def _evaluate(self, x, w, hessian_scale, blocks, control=None, step=None):
+        """Elastic (and, with a control holding tools, contact) energy, force, K w and K blocks;
+        with `step` = (start positions, dt), the tools' friction over that step too."""
         model = self.model
         wp.launch(
             evaluate_elements,
@@ -148,11 +182,14 @@ class Solver:
             device=model.device,
         )
         self._contact(x, hessian_scale, blocks, control)
+        self._friction(x, step, blocks, control)
 
     def contact_wrench(self, state: State, control: Control, node_forces: bool = True):
         """Wrench on each tool at `state` [N], [N m]: (force (k, 3), torque (k, 3)) in the world
         frame, torque about each tool's origin, and the contact force on every node (n, 3); with
-        node_forces=False None instead of the latter (one host read of 2k vectors, not n)."""
+        node_forces=False None instead of the latter (one host read of 2k vectors, not n).
+        Friction is included where `state` is this solver's last step's output (its slip is
+        measured over that step: `friction_reference`)."""
         model = self.model
         n = control.tool_count
         k = max(n, 1)
@@ -165,6 +202,15 @@ class Solver:
             outputs=[wrench[:k], wrench[k:], node_force],
             device=model.device,
         )
+        step = self.friction_reference(state)
+        if step is not None and n and control.friction:
+            wp.launch(
+                friction_wrench,
+                dim=model.node_count,
+                inputs=[state.positions, step[0], model.contact_area, model.fixed, control.tool_data, control.tool_count, float(step[1])],
+                outputs=[wrench[:k], wrench[k:], node_force],
+                device=model.device,
+            )
         host = self.host.to_host("wrench", wrench)
         force, torque = host[:n].copy(), host[k:k + n].copy()
         node_force = node_force.numpy() if node_forces else None
@@ -186,13 +232,14 @@ class Solver:
         f[~self.model.constrained] = 0.0
         return f
 
-    def elastic_energy(self, positions: wp.array, control: Control | None = None) -> float:
+    def elastic_energy(self, positions: wp.array, control: Control | None = None, step=None) -> float:
         """Elastic energy [J] of the body at `positions` (plus the contact energy of `control`'s
-        tools), with the damage and rest shape of the state last stepped or used."""
+        tools, and with `step` = (start positions, dt) their friction potential over that step),
+        with the damage and rest shape of the state last stepped or used."""
         self.energy.zero_()
         self.f_int.zero_()
         self.kw.zero_()
-        self._evaluate(positions, self._zeros, 0.0, self._no_blocks, control=control)
+        self._evaluate(positions, self._zeros, 0.0, self._no_blocks, control=control, step=step)
         return float(self.energy.numpy()[0])
 
     def energy_terms(self, state: State, control: Control | None = None) -> dict:

@@ -18,6 +18,7 @@ import warp as wp
 
 from gfem_sim.errors import SolverError
 from gfem_sim.fem import assembly
+from gfem_sim.fem.contact import predict_sticking
 from gfem_sim.linalg import sparse as linalg
 from gfem_sim.linalg.linear_solvers import DirectSolver, JacobiSolver, PCGSolver
 from gfem_sim.solvers import statics
@@ -55,6 +56,7 @@ class SolverImplicit(Solver):
     """
 
     name = "implicit"
+    has_friction = True
 
     def __init__(
         self,
@@ -99,7 +101,14 @@ class SolverImplicit(Solver):
         # Fracture (Algorithm 1) and plastic flow on the start-of-step state; damage only grows.
         self._carry_state(state_in, state_out)
         self._fracture_and_flow(state_in.positions, state_out)
+        friction = None
+        if control.friction:  # slip is measured from the start of the step (kept for the wrench)
+            wp.copy(self.step_start, state_in.positions)
+            friction = (self.step_start, dt)
         wp.launch(assembly.begin_step, dim=n, inputs=[state_in.velocities, model.fixed, control.fixed_velocity], outputs=[self.v_k], device=device)
+        if friction is not None:
+            wp.launch(predict_sticking, dim=n, inputs=[state_in.positions, model.contact_area, model.fixed, control.tool_data,
+                                                       control.tool_count, dt], outputs=[self.v_k], device=device)
         size = model.size
         self._reset_linear_counts()
 
@@ -114,7 +123,7 @@ class SolverImplicit(Solver):
             self._newton_direction(
                 lambda: self._assemble(
                     self.x_lin, self.w, dt * dt + dt * mat.rayleigh_beta, 1.0 + dt * mat.rayleigh_alpha,
-                    control, state_in.velocities, force_scale=dt, inertia_scale=1.0,
+                    control, state_in.velocities, force_scale=dt, inertia_scale=1.0, friction=friction,
                 )
             )
             if self.line_search:
@@ -181,8 +190,11 @@ class SolverImplicit(Solver):
                 assemble()
                 self._linear_solve()
 
-    def _assemble(self, x_lin, w, hessian_scale, mass_scale, control, v_t, force_scale, inertia_scale, x_contact=None):
-        """A and b at the linearisation point x_lin (contact at x_contact, default x_lin)."""
+    def _assemble(self, x_lin, w, hessian_scale, mass_scale, control, v_t, force_scale, inertia_scale, x_contact=None,
+                  friction=None):
+        """A and b at the linearisation point x_lin (contact at x_contact, default x_lin); with
+        `friction` = (start positions, dt) the tools' friction, at the iterate's end-of-step
+        positions x_end (its Newton linearisation: friction has no K w term)."""
         model = self.model
         n, device = model.node_count, model.device
         self.A.values.zero_()
@@ -192,6 +204,7 @@ class SolverImplicit(Solver):
         wp.launch(assembly.add_mass, dim=n, inputs=[model.mass, model.diag_index, mass_scale], outputs=[self.A.values], device=device)
         self._evaluate(x_lin, w, hessian_scale, self.A.values)
         self._contact(x_lin if x_contact is None else x_contact, hessian_scale, self.A.values, control)
+        self._friction(self.x_end if x_contact is None else x_contact, friction, self.A.values, control)
         wp.launch(
             assembly.build_rhs,
             dim=n,
@@ -222,10 +235,13 @@ class SolverImplicit(Solver):
         self._use(state)
         self._project = True  # the PSD tangent: the same for every solver, and a restoring spring
         self._assemble(state.positions, self._zeros, dt * dt + dt * mat.rayleigh_beta, 1.0 + dt * mat.rayleigh_alpha,
-                       control, state.velocities, force_scale=dt, inertia_scale=1.0)
+                       control, state.velocities, force_scale=dt, inertia_scale=1.0, x_contact=state.positions,
+                       friction=self.friction_reference(state))
 
     def solve_static(self, state: State, control: Control, tol: float = 1e-10, max_iterations: int = 50) -> dict:
-        """Static equilibrium by Newton with a line search; moves `state` (solvers/statics.py)."""
+        """Static equilibrium by Newton with a line search; moves `state` (solvers/statics.py).
+        Frictionless: friction needs a step to measure slip over."""
+        self._friction_step = None  # `state` is no longer the last step's output
         return statics.solve_static(self, state, control, tol, max_iterations)
 
     def _refined_solve(self, rounds: int) -> None:
@@ -254,7 +270,7 @@ class SolverImplicit(Solver):
         return (
             0.5 * np.sum(m * dv * dv)
             + 0.5 * dt * model.material.rayleigh_alpha * np.sum(m * v * v)
-            + self.elastic_energy(self._trial, control)
+            + self.elastic_energy(self._trial, control, step=(state_in.positions, dt) if control.friction else None)
             - dt * np.sum(v * external)
         )
 
