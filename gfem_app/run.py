@@ -126,7 +126,7 @@ def run_scene(scene_name, *, steps=None, device=None, solver=None, grid=None, pr
                 lift = indent - indent_schedule((k + 1) / steps, indent, tool_radius, plastic)
                 control.set_tools([_replace(indenter, position=indenter.position + np.array([0.0, 0.0, lift]))])
             elif scene.tools:
-                control.set_tools(scene.tools_at((k + 1) * dt))  # backward Euler: end-of-step pose
+                control.set_tools(scene.tools_at((k + 1) * dt), previous=scene.tools_at(k * dt))  # backward Euler: end-of-step pose
             wp.synchronize_device(dev)
             t0 = time.perf_counter()
             sim.step(state_0, state_1, control, dt)

@@ -32,7 +32,7 @@ def indentation_tool(scene, shape: str, radius: float, depth: float):
     # A capsule or blade lies along y (tool x axis turned 90 degrees about z).
     q = [0.0, 0.0, 0.0, 1.0] if shape == "sphere" else [0.0, 0.0, 0.7071067811865476, 0.7071067811865476]
     return Tool(shape, radius, 0.0 if shape == "sphere" else radius * 2, kappa, smoothing=0.05 * h,
-                position=np.array([x0, y0, top + radius - depth]), orientation=np.array(q))
+                position=np.array([x0, y0, top + radius - depth]), orientation=np.array(q), friction=scene.material.friction)
 
 
 def hertz_force(scene, radius: float, depth: float) -> float:

@@ -244,8 +244,8 @@ class Simulation:
             (p, q), cuts, self._cuts = self._pose, self._cuts, []
             commands, self._commands = self._commands, []
         cut_count, cut_mismatches, cuts = self._apply_cuts(cuts)
-        self.tool = replace(self.tool, position=p, orientation=q)
-        self.control.set_tools([self.tool])
+        previous, self.tool = self.tool, replace(self.tool, position=p, orientation=q)
+        self.control.set_tools([self.tool], previous=[previous])  # friction drags along the step's motion
         events = self._attach(commands)
         solver, rolled_back, recovered = self.solver, False, True
         solver.step(self.state, self._next, self.control, self.dt)

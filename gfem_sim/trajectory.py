@@ -169,7 +169,7 @@ def run_trajectory(scenario: Scenario, stepper) -> dict:
     positions, times, failure = [], [], None
     with np.errstate(all="ignore"):
         for k in range(1, scenario.steps + 1):
-            control.set_tools(scenario.tools_at(k))
+            control.set_tools(scenario.tools_at(k), previous=scenario.tools_at(k - 1))
             try:
                 wp.synchronize_device(model.device)
                 t = time.perf_counter()

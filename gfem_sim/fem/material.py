@@ -40,6 +40,8 @@ class Material:
     hardening: growth of the yield strain per unit accumulated plastic strain [-], >= 0.
     fracture_strain: accumulated plastic strain at which a tet's edges break (ductile
         fracture) [-], > 0; None: never. Needs yield_strain.
+    friction: Coulomb coefficient mu [-] of the tissue's surface against the tools, >= 0 (0:
+        frictionless); the default of the scene's tools (a tool's own `friction` overrides it).
     """
 
     model: str = "neohookean"
@@ -52,6 +54,7 @@ class Material:
     yield_strain: float | None = None
     hardening: float = 0.0
     fracture_strain: float | None = None
+    friction: float = 0.0
 
     def __post_init__(self):
         if not isinstance(self.model, str) or self.model not in MATERIAL_MODELS:
@@ -80,6 +83,9 @@ class Material:
                 _check_finite(f"material.{name}", value)
                 if value <= 0.0:
                     raise MaterialError(f"material.{name} is {value}; it must be > 0 (or absent)")
+        _check_finite("material.friction", self.friction)
+        if self.friction < 0.0:
+            raise MaterialError(f"material.friction is {self.friction}; it must be >= 0")
         _check_finite("material.hardening", self.hardening)
         if self.hardening < 0.0:
             raise MaterialError(f"material.hardening is {self.hardening}; it must be >= 0")

@@ -105,7 +105,7 @@ class Scene:
         control = Control(model)
         if self.fixed_velocity is not None:
             control.set_fixed_velocity(self.fixed_velocity)
-        control.set_tools(self.tools_at(self.dt))
+        control.set_tools(self.tools_at(self.dt), previous=self.tools_at(0.0))
         return control
 
     def tools_at(self, time: float) -> list:
@@ -165,7 +165,7 @@ def _scene_from_data(data: dict, base, resolution, default_name: str) -> Scene:
 
     mat = fields.mapping(fields.require(data, "material", "scene"), "material",
                    {"model", "youngs_modulus", "poisson_ratio", "density", "rayleigh_alpha", "rayleigh_beta", "tensile_strength",
-                    "yield_strain", "hardening", "fracture_strain"})
+                    "yield_strain", "hardening", "fracture_strain", "friction"})
     material = Material(**mat)
 
     fixed = data.get("fixed", [])
@@ -213,7 +213,8 @@ def _scene_from_data(data: dict, base, resolution, default_name: str) -> Scene:
 
 def _tools(spec, mesh, material) -> list:
     """Scripted tools. stiffness: kappa [N/m^3] or "auto" = 100 E / h (h: mean edge length), which
-    keeps the penetration two orders below the elastic deformation over one element."""
+    keeps the penetration two orders below the elastic deformation over one element; friction:
+    Coulomb's mu (default material.friction); slip_velocity: eps_v [m/s] (contact.Tool)."""
     if not isinstance(spec, list):
         raise SceneError(f"tools must be a list, got {type(spec).__name__}")
     edges = mesh.edges
@@ -221,7 +222,8 @@ def _tools(spec, mesh, material) -> list:
     tools = []
     for i, t in enumerate(spec):
         where = f"tools[{i}]"
-        t = fields.mapping(t, where, {"shape", "radius", "half_length", "position", "orientation", "velocity", "stiffness"})
+        t = fields.mapping(t, where, {"shape", "radius", "half_length", "position", "orientation", "velocity", "stiffness",
+                                      "friction", "slip_velocity"})
         stiffness = t.get("stiffness", "auto")
         kappa = 100.0 * material.youngs_modulus / h if stiffness == "auto" else fields.number(stiffness, f"{where}.stiffness", positive=True)
         orientation = t.get("orientation", [0.0, 0.0, 0.0, 1.0])
@@ -232,7 +234,9 @@ def _tools(spec, mesh, material) -> list:
             tool = Tool(shape=shape, radius=fields.number(fields.require(t, "radius", where), f"{where}.radius", positive=True),
                         half_length=fields.number(t.get("half_length", 0.0), f"{where}.half_length", minimum=0.0), stiffness=kappa,
                         position=fields.vector3(fields.require(t, "position", where), f"{where}.position"),
-                        orientation=np.array([fields.number(v, f"{where}.orientation[{k}]") for k, v in enumerate(orientation)]))
+                        orientation=np.array([fields.number(v, f"{where}.orientation[{k}]") for k, v in enumerate(orientation)]),
+                        friction=fields.number(t.get("friction", material.friction), f"{where}.friction", minimum=0.0),
+                        slip_velocity=fields.number(t.get("slip_velocity", 1.0e-3), f"{where}.slip_velocity", positive=True))
         except GfemError as exc:
             raise SceneError(f"{where}: {exc}") from None
         tools.append((tool, fields.vector3(t.get("velocity", [0.0, 0.0, 0.0]), f"{where}.velocity")))
