@@ -305,8 +305,8 @@ class Simulation:
             else:
                 events += self._attach_request(r)
             applied.append(r)
-        self.tool = replace(self.tool, position=p, orientation=q)
-        self.control.set_tools([self.tool])
+        previous, self.tool = self.tool, replace(self.tool, position=p, orientation=q)
+        self.control.set_tools([self.tool], previous=[previous])  # friction drags along the step's motion
         events += self._attach()
         solver, rolled_back, recovered = self.solver, False, True
         solver.step(self.state, self._next, self.control, self.dt)
