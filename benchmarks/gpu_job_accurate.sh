@@ -7,6 +7,7 @@
 #       the trajectory/metric charts at 35k (block press, cantilever)
 #   b   one-step errors at 160k (hanging sphere), then the CUDA-vs-CPU tests
 #   c   the cuda tests, the coarse Cholesky, one-step errors at 35k and 160k, in one call
+#   d   the cuda tests, the coarse Cholesky, a short 35k one-step set (about 3.5 min)
 set -u
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-out}
@@ -40,5 +41,12 @@ case "$PART" in
       --steps 10 --reference mg_pcg_converged --device cuda --out "$OUT/onestep_35k_gpu.json" --markdown "$OUT/onestep_35k_gpu.md" 2>&1 | quiet | tail -n 10
     timeout 180 python3 -m gfem_app.bench onestep --scenes hanging_sphere --resolution 160k --configs mg,mg_pcg2,mg_pcg6,pcg200 \
       --steps 10 --reference mg_pcg_converged --device cuda --out "$OUT/onestep_160k_gpu.json" --markdown "$OUT/onestep_160k_gpu.md" 2>&1 | quiet | tail -n 8
+    ;;
+  d)  # the last minutes of a session's device time: correctness on cuda first, then one 35k row set
+    GFEM_TEST_DEVICE=cuda timeout 70 python3 -m pytest -q -p no:cacheprovider tests/test_device_solve.py 2>&1 \
+      | quiet | tail -n 25 | tee "$OUT/pytest_cuda.txt"
+    timeout 25 python3 -m benchmarks.dense_cholesky --device cuda --counts 50 --out "$OUT/dense_cholesky_gpu.json" 2>&1 | quiet | tail -n 3
+    timeout 110 python3 -m gfem_app.bench onestep --scenes hanging_sphere --resolution 35k --configs mg,mg_pcg2,mg_pcg6,pcg50 \
+      --steps 5 --reference mg_pcg_converged --device cuda --out "$OUT/onestep_35k_gpu.json" --markdown "$OUT/onestep_35k_gpu.md" 2>&1 | quiet | tail -n 8
     ;;
 esac
