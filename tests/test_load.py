@@ -84,10 +84,13 @@ def test_bursts_are_absorbed_and_the_node_answers(results):
         assert b["counters_consistent"], (name, b)
     p = results["burst_poses"]
     assert p["publish_s"] < 2.0, p  # 10k poses "within ~1 s" (this process publishes 10-25k/s)
-    # Valid poses are refused only by the jump check: the burst plays 10 s of motion in < 1 s, and
-    # the node takes only the latest pose when it gets to it (depth 1), so it sees big steps.
+    # Valid poses are refused only by the jump check and the stamp-age check: the burst plays 10 s
+    # of motion in < 1 s, and the node takes only the latest pose when it gets to it (depth 1), so
+    # it sees big steps; and the burst is a backlog: its 10k poses are stamped when built, before
+    # publishing starts, so those the node gets to more than max_stamp_age (1 s) later are stale
+    # and refused as such (issue 19; seen on the loaded 2-core machine).
     kinds = results["node_log"]["warning_kinds"]
-    assert not [k for k in kinds if "pose rejected" in k and "jumped" not in k], kinds
+    assert not [k for k in kinds if "pose rejected" in k and "jumped" not in k and "max_stamp_age" not in k], kinds
     c = results["burst_cuts"]
     assert c["cut_edges"] > 0, "the burst's cuts broke edges"
     assert c["reset_after"]["ok"] and c["reset_after"]["seconds"] < 5.0, c["reset_after"]
