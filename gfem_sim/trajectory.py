@@ -67,7 +67,7 @@ CONFIGS = {
     "mg_newton2": _mg("MG 2 Newton", newton_iterations=2),
     "mg_cycles4_newton3": _mg("MG 4 cycles, 3 Newton", cycles=4, newton_iterations=3),
     "mg_cycles4_cg200": _mg("MG 4 cycles, CG x200", cycles=4, coarse_iterations=200),
-    # An exact coarse solve (dense Cholesky on the host: not graph-capturable).
+    # An exact coarse solve (dense Cholesky of the coarsest level, on the device).
     "mg_cholesky": _mg("MG coarse Cholesky", coarse_solver="cholesky"),
     "mg_cycles4_cholesky": _mg("MG 4 cycles, coarse Cholesky", cycles=4, coarse_solver="cholesky"),
     # For accuracy: CG preconditioned by one symmetric V-cycle per iteration (Chebyshev x4 before
