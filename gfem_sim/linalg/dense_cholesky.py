@@ -199,8 +199,9 @@ class DeviceCholesky:
     def factor(self, A) -> None:
         """Factor the BSR matrix A (its pattern: the rows and columns given at construction)."""
         nnz = self._rows.shape[0]
+        # The scatter writes only the pattern's blocks. L needs no clearing: every tile on and below
+        # the diagonal is rewritten, those above it stay zero from the allocation.
         self.dense.zero_()
-        self.L.zero_()
         self._diag_max.zero_()
         wp.launch(_bsr_to_dense, dim=nnz * 144, inputs=[self._rows, self._columns, A.values.view(wp.float64)],
                   outputs=[self.dense, self._diag_max], device=self.device)

@@ -18,36 +18,13 @@ from __future__ import annotations
 import warp as wp
 
 from gfem_sim.errors import SolverError
+from gfem_sim.linalg.linear_solvers import _fcg_start  # r = b - A x, r_prev = p = 0, and the start norms
 
 __all__ = ["DeviceCG"]
 
 # ctl (int32): [0] loop flag (1: iterate), [1] iteration of this solve, [2] iterations summed over
 # solves since `reset_counts`, [3] 1 while every solve since then converged.
-# norms (float64): [0] b.b, [1] r.r at the start.
-
-
-@wp.kernel
-def _start(
-    offsets: wp.array(dtype=wp.int32),
-    columns: wp.array(dtype=wp.int32),
-    values: wp.array(dtype=wp.mat33d),
-    b: wp.array(dtype=wp.vec3d),
-    x: wp.array(dtype=wp.vec3d),
-    r: wp.array(dtype=wp.vec3d),
-    r_prev: wp.array(dtype=wp.vec3d),
-    p: wp.array(dtype=wp.vec3d),
-    norms: wp.array(dtype=wp.float64),
-):
-    # r = b - A x, r_prev = 0, p = 0; norms = (b.b, r.r)
-    i = wp.tid()
-    acc = b[i]
-    for k in range(offsets[i], offsets[i + 1]):
-        acc = acc - values[k] * x[columns[k]]
-    r[i] = acc
-    r_prev[i] = wp.vec3d()
-    p[i] = wp.vec3d()
-    wp.atomic_add(norms, 0, wp.dot(b[i], b[i]))
-    wp.atomic_add(norms, 1, wp.dot(acc, acc))
+# norms (float64): [0] b.b, [1] r.r at the start ([2], FlexibleCG's energy, is not used here).
 
 
 @wp.kernel
@@ -195,7 +172,7 @@ class DeviceCG:
         self.z = wp.zeros(n, dtype=wp.vec3d, device=device)
         self.p = wp.zeros(2 * n, dtype=wp.vec3d, device=device)
         self.ap = wp.zeros(n, dtype=wp.vec3d, device=device)
-        self._norms = wp.zeros(2, dtype=wp.float64, device=device)
+        self._norms = wp.zeros(3, dtype=wp.float64, device=device)
         self._scalars = wp.zeros((4, self.maxiter), dtype=wp.float64, device=device)  # rz, zr, pap, rr per iteration
         self._ctl = wp.array([0, 0, 0, 1], dtype=wp.int32, device=device)
         self._residual = wp.zeros(1, dtype=wp.float64, device=device)
@@ -209,7 +186,7 @@ class DeviceCG:
         self._norms.zero_()
         self._scalars.zero_()
         rz, zr, pap, rr = (self._scalars[k] for k in range(4))
-        wp.launch(_start, dim=n, inputs=[A.offsets, A.columns, A.values, b, x], outputs=[self.r, self.r_prev, self.p, self._norms], device=dev)
+        wp.launch(_fcg_start, dim=n, inputs=[A.offsets, A.columns, A.values, b, x], outputs=[self.r, self.r_prev, self.p, self._norms], device=dev)
         wp.launch(_begin, dim=1, inputs=[self._norms, self.tol], outputs=[self._ctl, self._residual], device=dev)
 
         def iteration():
