@@ -8,6 +8,8 @@
 #   b   one-step errors at 160k (hanging sphere), then the CUDA-vs-CPU tests
 #   c   the cuda tests, the coarse Cholesky, one-step errors at 35k and 160k, in one call
 #   d   the cuda tests, the coarse Cholesky, a short 35k one-step set (about 3.5 min)
+#   e   the default (preset accurate): cuda tests, one-step and trajectory rows at 35k
+#   f   160k rows and `gfem bench interactive` at 35k
 set -u
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-out}
@@ -48,5 +50,28 @@ case "$PART" in
     timeout 25 python3 -m benchmarks.dense_cholesky --device cuda --counts 50 --out "$OUT/dense_cholesky_gpu.json" 2>&1 | quiet | tail -n 3
     timeout 110 python3 -m gfem_app.bench onestep --scenes hanging_sphere --resolution 35k --configs mg,mg_pcg2,mg_pcg6,pcg50 \
       --steps 5 --reference mg_pcg_converged --device cuda --out "$OUT/onestep_35k_gpu.json" --markdown "$OUT/onestep_35k_gpu.md" 2>&1 | quiet | tail -n 8
+    ;;
+  e)  # issue 16's default (preset accurate) on cuda: tests, one-step and trajectory rows at 35k (<= 9 min)
+    GFEM_TEST_DEVICE=cuda timeout 150 python3 -m pytest -q -p no:cacheprovider tests/test_device_solve.py tests/test_mg_pcg.py \
+      tests/test_default_solver.py 2>&1 | quiet | tail -n 25 | tee "$OUT/pytest_cuda.txt"
+    timeout 30 python3 -m benchmarks.dense_cholesky --device cuda --counts 50 --out "$OUT/dense_cholesky_gpu.json" 2>&1 | quiet | tail -n 5
+    timeout 130 python3 -m gfem_app.bench onestep --scenes hanging_sphere,block --resolution 35k \
+      --configs mg,mg_accurate,mg_pcg2,mg_pcg4_newton4,mg_pcg6_newton,pcg50,pcg200 --steps 10 --reference mg_pcg_converged \
+      --device cuda --out "$OUT/onestep_35k_gpu.json" --markdown "$OUT/onestep_35k_gpu.md" 2>&1 | quiet | tail -n 16
+    for scene in block cantilever hanging_sphere; do
+      timeout 90 python3 -m gfem_app.bench tradeoff --scene $scene --resolution 35k --steps 20 --reference mg_pcg_converged \
+        --configs mg,mg_accurate,mg_pcg4_newton4,pcg50,pcg200 --device cuda --out "$OUT/tradeoff_${scene}_35k_gpu.json" \
+        --markdown "$OUT/tradeoff_${scene}_35k_gpu.md" 2>&1 | quiet | tail -n 8
+    done
+    ;;
+  f)  # 160k rows and the interactive step on cuda (<= 9 min)
+    timeout 200 python3 -m gfem_app.bench onestep --scenes hanging_sphere --resolution 160k \
+      --configs mg,mg_accurate,mg_pcg2,pcg50,pcg200 --steps 10 --reference mg_pcg_converged \
+      --device cuda --out "$OUT/onestep_160k_gpu.json" --markdown "$OUT/onestep_160k_gpu.md" 2>&1 | quiet | tail -n 8
+    timeout 150 python3 -m gfem_app.bench tradeoff --scene hanging_sphere --resolution 160k --steps 20 --reference mg_pcg_converged \
+      --configs mg,mg_accurate,pcg50,pcg200 --device cuda --out "$OUT/tradeoff_hanging_sphere_160k_gpu.json" \
+      --markdown "$OUT/tradeoff_hanging_sphere_160k_gpu.md" 2>&1 | quiet | tail -n 7
+    timeout 150 python3 -m gfem_app.bench interactive --scenarios palpate,cut,tear --resolution 35k --device cuda \
+      --out "$OUT/interactive_35k_gpu.json" --markdown "$OUT/interactive_35k_gpu.md" --png "$OUT/interactive_35k_gpu.png" 2>&1 | quiet | tail -n 8
     ;;
 esac

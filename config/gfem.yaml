@@ -6,7 +6,8 @@ gfem:
     resolution: 5k  # read-only
     device: cpu  # read-only
     grid: ''  # read-only
-    newton_iterations: 2  # read-only
+    newton_iterations: 0  # read-only
+    newton_tol: 0.0  # read-only
     solver_preset: ''  # read-only
     tolerance: 0.0  # read-only
     contact_smoothing: 0.5  # read-only

@@ -16,6 +16,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 import gfem_sim
 from gfem_sim.fem.contact import TOOL_SHAPES
 from gfem_sim.fem.material import MATERIAL_PRESETS
+from gfem_sim.linalg.multigrid import PRESETS
 from gfem_sim.simulation import device_tool, Simulation
 
 
@@ -36,9 +37,12 @@ SPECS = [
     Spec("resolution", "5k", "mesh size: 5k, 35k, 160k or a tet count", read_only=True, dynamic=True),
     Spec("device", "cpu", "Warp device: cpu, cuda or cuda:N (cuda falls back to cpu with a warning)", read_only=True),
     Spec("grid", "", "multigrid grid setup, coarse to fine, e.g. 50/1000/all ('' = the scene's)", read_only=True),
-    Spec("newton_iterations", 2, "Newton iterations per step (each one multigrid solve)", (1, 20), read_only=True),
-    Spec("solver_preset", "", "multigrid preset: paper, vcycle or pcg ('' = the scene's)", read_only=True,
-         choices=("", "paper", "vcycle", "pcg")),
+    Spec("newton_iterations", 0, "Newton iterations per step, at most (0 = the scene's; preset accurate: 10)", (0, 50),
+         read_only=True),
+    Spec("newton_tol", 0.0, "Newton stops at max |dv| dt <= this x the body's size (0 = the scene's; accurate: 1e-5)",
+         (0.0, 0.1), read_only=True),
+    Spec("solver_preset", "", "multigrid preset: accurate, paper, vcycle or pcg ('' = the scene's)", read_only=True,
+         choices=("", *PRESETS)),
     Spec("tolerance", 0.0, "multigrid: CG preconditioned by the V-cycle to this relative residual (0 = the preset's)",
          (0.0, 0.5), read_only=True),
     Spec("contact_smoothing", 0.5, "contact stiffness ramps in over this many element sizes", (0.01, 5.0), read_only=True),
@@ -123,7 +127,8 @@ def simulation(params: dict, device):
         scene = replace(scene, material=MATERIAL_PRESETS[p["material"]])
     return Simulation(
         scene, device, tool=device_tool(scene, p["tool_shape"], p["tool_radius"], p["contact_smoothing"]),
-        solver_overrides={"grid": p["grid"] or None, "newton_iterations": p["newton_iterations"],
+        solver_overrides={"grid": p["grid"] or None, "newton_iterations": p["newton_iterations"] or None,
+                          "newton_tol": p.get("newton_tol") or None,
                           "preset": p.get("solver_preset") or None, "tolerance": p.get("tolerance") or None},
         cut_direction=p["cut_direction"], cut_depth=p["cut_depth"], stiffness_every=p["stiffness_every"],
         dt=1.0 / p["rate_hz"], anchor_stiffness=p.get("anchor_stiffness", 100.0),

@@ -80,6 +80,10 @@ CONFIGS = {
     "mg_pcg6_chebyshev2": _mg("MG-PCG to 1e-6, Chebyshev x2", preset="pcg", tolerance=1e-6, pre_sweeps=2, post_sweeps=2),
     "mg_pcg6_coarse_cg": _mg("MG-PCG to 1e-6, coarse CG x20", preset="pcg", tolerance=1e-6, coarse_solver="cg"),
     "mg_pcg6_newton": _mg("MG-PCG to 1e-6, Newton to 1e-6", preset="pcg", tolerance=1e-6, newton_iterations=20, newton_tol=1e-6),
+    # The scenes' default (preset accurate): MG-PCG to 1e-2, Newton to 1e-5, at most 10.
+    "mg_accurate": _mg("MG-PCG default (to 1e-2, Newton to 1e-5)", preset="accurate", newton_iterations=10, newton_tol=1e-5),
+    "mg_pcg4_newton3": _mg("MG-PCG to 1e-4, Newton to 1e-3", preset="pcg", tolerance=1e-4, newton_iterations=10, newton_tol=1e-3),
+    "mg_pcg4_newton4": _mg("MG-PCG to 1e-4, Newton to 1e-4", preset="pcg", tolerance=1e-4, newton_iterations=10, newton_tol=1e-4),
     # The converged solve on the device, for meshes where the host LU of `direct` is too slow.
     "mg_pcg_converged": _mg("MG-PCG to 1e-10, Newton to 1e-10", preset="pcg", tolerance=1e-10, max_iterations=1000,
                             newton_iterations=30, newton_tol=1e-10),

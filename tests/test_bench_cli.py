@@ -61,7 +61,9 @@ def test_a_bad_configuration_is_refused_by_name():
 def test_bench_interactive_times_every_step_and_marks_the_cuts(tmp_path):
     """The cut scenario on a 1k block: the two cut lines change the topology (each once), the
     timeline has one row per step after the warm-up, and the summary is computed from it."""
-    out = _gfem("bench", "interactive", "--scenarios", "cut", "--resolution", "1000", "--device", "cpu", "--json",
+    # --no-reference: the converged comparison run (tests/test_default_solver.py checks it) would
+    # take minutes here.
+    out = _gfem("bench", "interactive", "--scenarios", "cut", "--resolution", "1000", "--device", "cpu", "--json", "--no-reference",
                 "--out", str(tmp_path / "i.json"), "--png", str(tmp_path / "i.png"), "--markdown", str(tmp_path / "i.md"))
     (row,) = json.loads(out.stdout)
     assert [row] == json.loads((tmp_path / "i.json").read_text())

@@ -22,6 +22,8 @@ from gfem_sim.solvers.implicit import SolverDirect
 from gfem_sim.solvers.multigrid import SolverGalerkinMG
 
 PCG = {"name": "multigrid", "grid": "50/all", "preset": "pcg"}
+DEFAULT = {"name": "multigrid", "grid": "50/all"}
+"""The scenes' default: preset accurate (CG to 1e-2, Newton to 1e-5 of the body's size)."""
 
 
 def _first_newton_system(model, dt=0.01, seed=0):
@@ -76,20 +78,22 @@ def _fall(model, cfg, steps=10, dt=1.0 / 30.0):
     return a.positions.numpy() - model.mesh.vertices, solver
 
 
-def test_a_stiff_unclamped_block_falls_as_the_converged_solve(device):
+@pytest.mark.parametrize("cfg", [PCG, DEFAULT], ids=["pcg", "default"])
+def test_a_stiff_unclamped_block_falls_as_the_converged_solve(device, cfg):
     # 10 steps of 1/30 s: backward Euler's fall is 0.6 m; the paper's cycle moves it 0.1 mm
     # (a rigid translation is a smooth mode its 3 sweeps and 20 coarse iterations barely reach).
     m = mesh.box((0.1, 0.1, 0.1), (4, 4, 4))
     model = build_model(m, STIFF, np.zeros(m.node_count, bool), device=device)
     reference, _ = _fall(model, {"name": "direct"})
-    moved, solver = _fall(model, PCG)
+    moved, solver = _fall(model, cfg)
     fall = -reference[:, 2].mean()
     assert fall > 0.5
     assert np.linalg.norm(moved - reference, axis=1).max() <= 1e-2 * fall
     assert solver.last_linear_converged and solver.last_linear_iterations > 0
 
 
-def test_a_piece_free_of_a_clamped_box_falls_as_the_converged_solve(device):
+@pytest.mark.parametrize("cfg", [{**PCG, "newton_iterations": 10, "newton_tol": 1e-6}, DEFAULT], ids=["pcg", "default"])
+def test_a_piece_free_of_a_clamped_box_falls_as_the_converged_solve(device, cfg):
     # Two boxes, one clamped at its base, one 5 cm beside it touching nothing (a piece cut free):
     # the geodesic handles never span both, and the free one must fall as the reference does.
     a = mesh.box((0.1, 0.1, 0.1), (4, 4, 4))
@@ -98,7 +102,7 @@ def test_a_piece_free_of_a_clamped_box_falls_as_the_converged_solve(device):
     model = build_model(m, STIFF, (m.vertices[:, 2] < 1e-9) & (m.vertices[:, 0] < 0.11), device=device)
     piece = np.arange(a.node_count, m.node_count)
     reference, _ = _fall(model, {"name": "direct"})
-    moved, solver = _fall(model, {**PCG, "newton_iterations": 10, "newton_tol": 1e-6})
+    moved, solver = _fall(model, cfg)
     fall = -reference[piece, 2].mean()
     assert fall > 0.5
     assert np.linalg.norm(moved - reference, axis=1).max() <= 1e-2 * fall
@@ -141,7 +145,7 @@ def test_scene_options_tolerance_and_caps(device):
     assert capped.last_newton_iterations == 3
     assert capped.last_linear_iterations == 3 * 2  # the cap per solve, three Newton solves
     assert not capped.last_linear_converged
-    paper = solver_from_config({"name": "multigrid", "grid": "50/all"}, model)
+    paper = solver_from_config({"name": "multigrid", "grid": "50/all", "preset": "paper"}, model)
     assert isinstance(paper.linear, GalerkinMultigrid) and paper.last_linear_iterations is None
 
 

@@ -3,8 +3,8 @@ local model, cuts and cracks, timed step by step.
 
     gfem bench interactive --scenarios palpate,cut,tear --resolution 35k --device cuda --out i.json --png i.png
 
-Each scenario drives a `Simulation` built as `gfem_node` builds it (node defaults: 2 Newton
-iterations, contact ramp 0.5 h, the local contact model refreshed every step) with a scripted
+Each scenario drives a `Simulation` built as `gfem_node` builds it (node defaults: the scene's
+solver, contact ramp 0.5 h, the local contact model refreshed every step) with a scripted
 device (`gfem_sim.motions`, pure functions of time), at the node's dt:
 
     palpate  block: a 5 mm sphere 3 mm into the top face and out (2 s)
@@ -20,6 +20,12 @@ next step (at most dt); the local model's age when the next one replaces it is m
 Summary per scenario: median / p99 / max step, steps over 2x the median, the steps that changed
 the topology (their max), latency median / p99 and the local model's age. JSON rows, a PNG
 timeline (step time against time, topology changes marked).
+
+Accuracy (unless `reference=False`): the same scenario again with the converged solve
+(`trajectory.CONFIGS["mg_pcg_converged"]`: Newton and MG-PCG to 1e-10), and the step wrench's
+deviation from it, |F_k - F_ref,k|, as a fraction of the largest reference force: max and
+median over the steps. Cuts are applied at the same times; a crack may grow a step apart in
+the two runs, which the max then shows.
 """
 
 from __future__ import annotations
@@ -30,7 +36,9 @@ from gfem_app.bench.common import add_output_arguments, compute_quietly, device_
 from gfem_sim import motions
 import gfem_sim
 from gfem_sim.kernels import prepare_kernels
+from gfem_sim.scene.solver_options import OPTIONS
 from gfem_sim.simulation import Simulation, device_tool
+from gfem_sim.trajectory import CONFIGS
 
 __all__ = ["SCENARIOS", "add_parser", "bench_interactive", "main", "markdown_table", "write_png"]
 
@@ -48,10 +56,13 @@ def _contact(scene) -> np.ndarray:
     return np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), hi[2]])
 
 
-def run_scenario(name: str, resolution, device, dt: float = 0.02, warmup: int = 3, solver_overrides: dict | None = None) -> dict:
-    scene_name, motion, duration, cut_times = SCENARIOS[name]
+def run_scenario(name: str, resolution, device, dt: float = 0.02, warmup: int = 3, solver_overrides: dict | None = None,
+                 duration: float | None = None) -> dict:
+    """One scenario (for `duration` [s], None: the scenario's own); see the module docstring."""
+    scene_name, motion, full, cut_times = SCENARIOS[name]
+    duration = full if duration is None else float(duration)
     scene = gfem_sim.load_scene(scene_name, resolution=resolution)
-    overrides = {"newton_iterations": 2, **(solver_overrides or {})}
+    overrides = {k: v for k, v in (solver_overrides or {}).items() if v is not None}
     sim = Simulation(scene, device, tool=device_tool(scene, "sphere", 0.005, 0.5), solver_overrides=overrides, dt=dt)
     contact = _contact(scene)
     pending = sorted(cut_times)
@@ -67,7 +78,8 @@ def run_scenario(name: str, resolution, device, dt: float = 0.02, warmup: int = 
             continue
         rows.append({"t": t, "step_ms": report.step_ms, "local_model_ms": report.local_model_ms,
                      "topology_changed": bool(report.topology_changed), "damaged_edges": int(report.damaged_edges),
-                     "force_n": float(np.linalg.norm(report.force)), "rolled_back": bool(report.rolled_back)})
+                     "force_n": float(np.linalg.norm(report.force)), "force": [float(v) for v in report.force],
+                     "rolled_back": bool(report.rolled_back)})
     steps = np.array([r["step_ms"] for r in rows])
     median = float(np.median(steps))
     latency = steps + 0.5 * 1e3 * dt  # the pose waits half a period on average for the next step
@@ -76,7 +88,8 @@ def run_scenario(name: str, resolution, device, dt: float = 0.02, warmup: int = 
     return {
         "scenario": name, "scene": scene_name, "resolution": str(resolution), "tet_count": sim.model.tet_count,
         "device": device_name(device), "dt": dt, "solver": solver.name,
-        "preset": (overrides.get("preset") or scene.solver.get("preset")), "tolerance": overrides.get("tolerance"),
+        "preset": overrides.get("preset") or scene.solver.get("preset") or OPTIONS["preset"].default,
+        "tolerance": overrides.get("tolerance"), "newton_iterations_last": getattr(solver, "last_newton_iterations", None),
         "cuda_graph": bool(getattr(solver, "use_cuda_graph", False)),
         "steps": len(rows), "step_ms_median": median, "step_ms_p99": float(np.percentile(steps, 99)),
         "step_ms_max": float(steps.max()), "steps_over_2x_median": int((steps > 2.0 * median).sum()),
@@ -89,8 +102,24 @@ def run_scenario(name: str, resolution, device, dt: float = 0.02, warmup: int = 
     }
 
 
+#: The converged solve the wrench is compared with (the scene's solver block minus its name).
+REFERENCE = {k: v for k, v in CONFIGS["mg_pcg_converged"].solver.items() if k != "name"}
+
+
+def force_errors(rows, reference_rows) -> dict:
+    """The step wrench's deviation from the reference run's, relative to its largest force."""
+    f = np.array([r["force"] for r in rows])
+    g = np.array([r["force"] for r in reference_rows])
+    scale = float(np.linalg.norm(g, axis=1).max())
+    if not scale > 0.0:  # no contact in the reference run (the cut scenario's sphere only skims)
+        return {"force_error_max": None, "force_error_median": None, "reference_force_max_n": scale}
+    dev = np.linalg.norm(f - g, axis=1) / scale
+    return {"force_error_max": float(dev.max()), "force_error_median": float(np.median(dev)),
+            "reference_force_max_n": scale}
+
+
 def bench_interactive(scenarios=tuple(SCENARIOS), resolution="5k", device=None, dt: float = 0.02, warmup: int = 3,
-                      solver_overrides: dict | None = None, log=log) -> list[dict]:
+                      solver_overrides: dict | None = None, reference: bool = True, log=log) -> list[dict]:
     unknown = [s for s in scenarios if s not in SCENARIOS]
     if unknown:
         raise gfem_sim.GfemError(f"scenarios {unknown} unknown; allowed: {', '.join(SCENARIOS)}")
@@ -100,6 +129,12 @@ def bench_interactive(scenarios=tuple(SCENARIOS), resolution="5k", device=None, 
     for name in scenarios:
         log(f"interactive {name} at {resolution}")
         r = run_scenario(name, resolution, dev, dt, warmup, solver_overrides)
+        if reference:
+            ref = run_scenario(name, resolution, dev, dt, warmup, REFERENCE)
+            r.update(force_errors(r["timeline"], ref["timeline"]), reference_step_ms_median=ref["step_ms_median"])
+            if r["force_error_max"] is not None:
+                log(f"  force error against the converged solve: max {r['force_error_max']:.2e}, "
+                    f"median {r['force_error_median']:.2e} of {r['reference_force_max_n']:.3g} N")
         log(f"  {r['tet_count']} tets: step median {r['step_ms_median']:.1f} ms, p99 {r['step_ms_p99']:.1f}, "
             f"max {r['step_ms_max']:.1f}, {r['steps_over_2x_median']} steps over 2x median, "
             f"{r['topology_changes']} topology changes")
@@ -108,13 +143,14 @@ def bench_interactive(scenarios=tuple(SCENARIOS), resolution="5k", device=None, 
 
 
 def markdown_table(rows) -> str:
-    lines = ["| scenario | tets | device | step median [ms] | p99 | max | > 2x median | topology changes (max ms) | local model [ms] | latency median / p99 [ms] |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| scenario | tets | device | step median [ms] | p99 | max | > 2x median | topology changes (max ms) | local model [ms] | latency median / p99 [ms] | force error max / median |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         change = f"{r['topology_changes']} ({r['topology_change_step_ms_max']:.1f})" if r["topology_changes"] else "0"
+        accuracy = f"{r['force_error_max']:.1e} / {r['force_error_median']:.1e}" if r.get("force_error_max") is not None else "-"
         lines.append(f"| {r['scenario']} | {r['tet_count']} | {r['device']} | {r['step_ms_median']:.1f} | {r['step_ms_p99']:.1f} | "
                      f"{r['step_ms_max']:.1f} | {r['steps_over_2x_median']} | {change} | {r['local_model_ms_median']:.1f} | "
-                     f"{r['latency_ms_median']:.1f} / {r['latency_ms_p99']:.1f} |")
+                     f"{r['latency_ms_median']:.1f} / {r['latency_ms_p99']:.1f} | {accuracy} |")
     return "\n".join(lines) + "\n"
 
 
@@ -151,13 +187,14 @@ def add_parser(bsub) -> None:
     s.add_argument("--preset", default=None, help="multigrid preset (default: the scene's)")
     s.add_argument("--tolerance", type=float, default=None)
     s.add_argument("--png", help="write the step-time timeline here")
+    s.add_argument("--no-reference", action="store_true", help="skip the converged run the wrench is compared with")
     add_output_arguments(s)
 
 
 def main(args) -> int:
     overrides = {"preset": args.preset, "tolerance": args.tolerance}
     rows = compute_quietly(lambda: bench_interactive(args.scenarios.split(","), args.resolution, args.device, args.dt,
-                                                     solver_overrides=overrides, log=log))
+                                                     solver_overrides=overrides, reference=not args.no_reference, log=log))
     if args.png:
         write_png(rows, args.png)
     return write_outputs(args, rows, markdown_table(rows))

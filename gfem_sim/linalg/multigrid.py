@@ -89,7 +89,12 @@ VCYCLE = MultigridOptions(smoother="jacobi", pre_sweeps=2, post_sweeps=2, coarse
 #: exactly, so the preconditioner is linear. Graph-capturable (device Cholesky and a
 #: device-side stop test: `device_cg.py`).
 PCG = MultigridOptions(smoother="chebyshev", pre_sweeps=4, post_sweeps=4, coarse_solver="cholesky", tolerance=1e-6, max_iterations=200)
-PRESETS = {"paper": PAPER, "vcycle": VCYCLE, "pcg": PCG}
+#: The default (issue 16): the same preconditioned CG, each linear solve only to 1e-2 of its
+#: residual: an inexact Newton step, whose accuracy Newton's own test sets (the preset's Newton
+#: settings: `solver_options.PRESET_NEWTON`). On the CPU at 5k tets it gives the errors of CG to
+#: 1e-4 with half the CG iterations (docs/tradeoff.md).
+ACCURATE = MultigridOptions(**{**PCG.__dict__, "tolerance": 1e-2})
+PRESETS = {"accurate": ACCURATE, "paper": PAPER, "vcycle": VCYCLE, "pcg": PCG}
 
 
 # ---------------------------------------------------------------------------------------------

@@ -14,7 +14,7 @@ from gfem_sim.linalg.smoothers import SMOOTHERS
 from gfem_sim.scene import fields
 from gfem_sim.solvers.registry import SOLVERS, make_solver
 
-__all__ = ["OPTIONS", "SOLVER_NAMES", "Option", "defaults", "options_of", "solver_from_config", "solver_spec"]
+__all__ = ["OPTIONS", "PRESET_NEWTON", "SOLVER_NAMES", "Option", "defaults", "options_of", "solver_from_config", "solver_spec"]
 
 SOLVER_NAMES = (*SOLVERS, "auto")
 """Every `solver.name`: the registered solvers and "auto" (chosen per scene by measurement)."""
@@ -38,7 +38,7 @@ def _integer(minimum, maximum=None):
 
 OPTIONS = {
     "grid": Option(_MG, fields.string, "50/all"),
-    "preset": Option(_MG, lambda v, where: fields.string(v, where, tuple(PRESETS)), "paper"),
+    "preset": Option(_MG, lambda v, where: fields.string(v, where, tuple(PRESETS)), "accurate"),
     "smoother": Option(_MG, lambda v, where: fields.string(v, where, tuple(SMOOTHERS))),
     "coarse_solver": Option(_MG, lambda v, where: fields.string(v, where, tuple(COARSE_SOLVERS))),
     "clustering": Option(_MG, lambda v, where: fields.string(v, where, CLUSTERINGS)),
@@ -61,6 +61,12 @@ OPTIONS = {
     "calibration_steps": Option(("auto",), _integer(2, 1000), 10),
     "coarsen": Option(("auto",), fields.boolean, True),
 }
+
+
+#: Newton settings a multigrid preset brings; a scene's or the caller's own keys win. "accurate"
+#: iterates Newton until max |dv| dt <= 1e-5 of the body's size, at most 10 times: contact is
+#: nonlinear, and one iteration left the block press's force 100 % low (docs/tradeoff.md).
+PRESET_NEWTON = {"accurate": {"newton_iterations": 10, "newton_tol": 1e-5}}
 
 
 def options_of(name: str) -> set[str]:
@@ -100,7 +106,7 @@ def solver_from_config(cfg: dict, model):
         if preset not in PRESETS:
             raise SceneError(f"solver.preset is {preset!r}; allowed: {', '.join(PRESETS)}")
         grid = cfg.pop("grid", OPTIONS["grid"].default)
-        extra = {k: cfg.pop(k) for k in ("newton_iterations", "newton_tol", "clustering") if k in cfg}
+        extra = {**PRESET_NEWTON.get(preset, {}), **{k: cfg.pop(k) for k in ("newton_iterations", "newton_tol", "clustering") if k in cfg}}
         options = MultigridOptions(**{**PRESETS[preset].__dict__, **cfg})
         return make_solver("multigrid", model, grid=grid, options=options, **extra)
     return make_solver(name, model, **cfg)

@@ -13,6 +13,6 @@ fixed:
 gravity: [0.0, 0.0, 0.0]
 dt: 0.01
 steps: 200
-solver: {name: multigrid, grid: 50/all, preset: paper, newton_iterations: 2}
+solver: {name: multigrid, grid: 50/all}
 resolution: 5k
 metrics: [volume_change]

@@ -20,6 +20,6 @@ fixed:
 gravity: [0.0, 0.0, 0.0]
 dt: 0.01
 steps: 100
-solver: {name: multigrid, grid: 50/all, preset: paper}
+solver: {name: multigrid, grid: 50/all}
 resolution: 30000
 metrics: [volume_change]

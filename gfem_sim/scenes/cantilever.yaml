@@ -12,6 +12,6 @@ fixed:
 gravity: [0.0, 0.0, -9.81]
 dt: 0.005
 steps: 200
-solver: {name: multigrid, grid: 50/all, preset: paper}
+solver: {name: multigrid, grid: 50/all}
 resolution: 20000
 metrics: [tip_deflection]

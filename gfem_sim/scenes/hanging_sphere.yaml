@@ -10,6 +10,6 @@ fixed:
 gravity: [0.0, 0.0, -9.81]
 dt: 0.01
 steps: 100
-solver: {name: multigrid, grid: 50/all, preset: paper}
+solver: {name: multigrid, grid: 50/all}
 resolution: 5k
 metrics: [volume_change]
