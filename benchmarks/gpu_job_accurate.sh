@@ -17,6 +17,9 @@ mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$OUT/gpu_accurate_$PART.txt"
 CONFIGS=mg,mg_pcg2,mg_pcg4,mg_pcg6,mg_pcg6_newton,pcg50,pcg200
 quiet() { grep -v "^Module\|^\[gfem\]   " ; }
+# The VBD peer: newton's sources (tests and examples left out), carried as .gpu/newton/newton.tar.xz.
+if [ -f .gpu/newton/newton.tar.xz ] && [ -d /tmp/site ] && [ ! -d /tmp/site/newton ]; then tar xJf .gpu/newton/newton.tar.xz -C /tmp/site; fi
+VBD=$(python3 -c "import newton" 2>/dev/null && echo ",vbd10,vbd40")
 case "$PART" in
   a)
     GFEM_TEST_DEVICE=cuda timeout 150 python3 -m pytest -q -p no:cacheprovider tests/test_device_solve.py tests/test_mg_pcg.py 2>&1 \
@@ -64,13 +67,16 @@ case "$PART" in
         --markdown "$OUT/tradeoff_${scene}_35k_gpu.md" 2>&1 | quiet | tail -n 8
     done
     ;;
-  f)  # 160k rows and the interactive step on cuda (<= 9 min)
+  f)  # 160k rows, newton's VBD, and the interactive step on cuda (<= 9 min)
     timeout 200 python3 -m gfem_app.bench onestep --scenes hanging_sphere --resolution 160k \
       --configs mg,mg_accurate,mg_pcg2,pcg50,pcg200 --steps 10 --reference mg_pcg_converged \
       --device cuda --out "$OUT/onestep_160k_gpu.json" --markdown "$OUT/onestep_160k_gpu.md" 2>&1 | quiet | tail -n 8
     timeout 150 python3 -m gfem_app.bench tradeoff --scene hanging_sphere --resolution 160k --steps 20 --reference mg_pcg_converged \
-      --configs mg,mg_accurate,pcg50,pcg200 --device cuda --out "$OUT/tradeoff_hanging_sphere_160k_gpu.json" \
+      --configs mg,mg_accurate,pcg50,pcg200$VBD --device cuda --out "$OUT/tradeoff_hanging_sphere_160k_gpu.json" \
       --markdown "$OUT/tradeoff_hanging_sphere_160k_gpu.md" 2>&1 | quiet | tail -n 7
+    [ -n "$VBD" ] && timeout 100 python3 -m gfem_app.bench tradeoff --scene hanging_sphere --resolution 35k --steps 20 \
+      --reference mg_pcg_converged --configs mg_accurate,pcg50$VBD --device cuda --out "$OUT/tradeoff_vbd_hanging_sphere_35k_gpu.json" \
+      --markdown "$OUT/tradeoff_vbd_hanging_sphere_35k_gpu.md" 2>&1 | quiet | tail -n 6
     timeout 150 python3 -m gfem_app.bench interactive --scenarios palpate,cut,tear --resolution 35k --device cuda \
       --out "$OUT/interactive_35k_gpu.json" --markdown "$OUT/interactive_35k_gpu.md" --png "$OUT/interactive_35k_gpu.png" 2>&1 | quiet | tail -n 8
     ;;

@@ -34,8 +34,8 @@ def test_the_committed_map_covers_every_case_and_method():
 
 
 def test_the_default_passes_every_case_the_map_shows_it_passing(setups):
-    """Runs the default configuration (multigrid, paper preset, 50/all, 1 Newton iteration)
-    over all the stress cases (about 10 s on a 2-core CPU) and compares with the committed map."""
+    """Runs the default configuration (multigrid, the accurate preset, 50/all) over all the
+    stress cases and compares with the committed map."""
     passing = {r["case"] for r in _committed() if r["method"] == stability.DEFAULT_METHOD and r["passed"]}
     assert passing, "the committed map shows the default passing nothing"
     regressions = []
@@ -45,6 +45,15 @@ def test_the_default_passes_every_case_the_map_shows_it_passing(setups):
             if not row["passed"]:
                 regressions.append((name, stability.cell_text(row)[1]))
     assert not regressions, f"the default configuration now fails: {regressions}"
+
+
+def test_the_default_passes_every_case_the_papers_cycle_passes_and_keeps_free_motion():
+    """Issue 16: switching the default from the paper's cycle lost no case, and the free-falling
+    stiff body, which the paper's cycle stops, falls."""
+    rows = _committed()
+    passed = {m: {r["case"] for r in rows if r["method"] == m and r["passed"]} for m in ("multigrid", stability.DEFAULT_METHOD)}
+    assert passed["multigrid"] <= passed[stability.DEFAULT_METHOD]
+    assert "free_stiff" in passed[stability.DEFAULT_METHOD] and "free_stiff" not in passed["multigrid"]
 
 
 def test_explicit_at_large_dt_is_reported_as_a_failure(setups):

@@ -17,7 +17,8 @@ its x = min face (a wall) and sagging under gravity from rest, stepped at dt = 1
     fragment      every edge crossing the plane x = 8 mm damaged: the outer third falls free
     free_stiff    no wall, E = 100 MPa, nu = 0.49, dt = 1/30 s, 10 steps: the whole body falls free
 
-Methods (`METHODS`): the paper's configuration (Galerkin multigrid, the "paper" preset, grid
+Methods (`METHODS`): the scenes' default (Galerkin multigrid, the "accurate" preset: MG-PCG to
+1e-2, Newton to 1e-5 of the body's size), the paper's configuration (the "paper" preset, grid
 50/all, 1 Newton iteration), the "vcycle" preset, the "pcg" preset (CG to 1e-6 preconditioned
 by the V-cycle), the converged reference (Newton + direct
 solve + line search), PCG at 10 iterations, Jacobi only (20 sweeps), all backward Euler; and
@@ -78,8 +79,10 @@ from gfem_sim.trajectory import SOLVER_FAILURES
 __all__ = ["CASES", "DEFAULT_METHOD", "METHODS", "add_parser", "bench_stability", "build_case", "energy_budget",
            "inverted_tets", "main", "markdown_table", "run_case", "write_png"]
 
-DEFAULT_METHOD = "multigrid"
+DEFAULT_METHOD = "multigrid_accurate"
+"""The scenes' default solver (preset accurate)."""
 METHODS = {
+    "multigrid_accurate": {"name": "multigrid", "grid": "50/all", "preset": "accurate"},
     "multigrid": {"name": "multigrid", "grid": "50/all", "preset": "paper", "newton_iterations": 1},
     "multigrid_vcycle": {"name": "multigrid", "grid": "50/all", "preset": "vcycle", "newton_iterations": 1},
     "multigrid_pcg": {"name": "multigrid", "grid": "50/all", "preset": "pcg", "newton_iterations": 1},
