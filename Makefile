@@ -29,11 +29,18 @@ bench: $(STAMP)
 
 venv: $(STAMP)
 
-$(STAMP): requirements.txt constraints.txt setup.py setup.cfg
+# tf2_msgs (the node broadcasts /tf with it) has no wheel for Jazzy: tools/build_tf2_msgs.py
+# generates it with the wheels' rosidl generators and compiles it with gcc/g++ into the venv
+# (about 10 s; a no-op when current). It needs gcc, g++ and Python's headers; where it fails the
+# set-up goes on and the node records /tf without broadcasting it (it says so once at start-up).
+TF2_MSGS := tools/build_tf2_msgs.py gfem_ros/recording/definitions/tf2_msgs/msg/TFMessage.msg
+
+$(STAMP): requirements.txt constraints.txt setup.py setup.cfg $(TF2_MSGS)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -r requirements.txt -c constraints.txt
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
+	$(BIN)/python tools/build_tf2_msgs.py || echo "tf2_msgs not built (see above): gfem_node will record /tf but not broadcast it"
 	touch $(STAMP)
 
 clean:

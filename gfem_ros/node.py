@@ -1,4 +1,5 @@
-"""gfem_node: a teleop tool's pose and cut lines in; contact wrench and deforming surface out.
+"""gfem_node: a teleop tool's pose and cut lines in; contact wrench, deforming surface and the
+tool's frame (/tf, where tf2_msgs is built: tools/build_tf2_msgs.py) out.
 
 A thin node: parameters, topics, threads. The physics is `gfem_sim.simulation.Simulation`.
 
@@ -115,6 +116,7 @@ class GfemNode(Node):
         self.points_pub = pub(topics.SURFACE_POINTS)
         self.marker_pub = pub(topics.SURFACE_MARKER)
         self.diag_pub = pub(topics.DIAGNOSTICS)
+        self.tf_pub = self._tf_publisher()
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_service(Trigger, "~/save", self._on_save)
         self.sim.set_tool_mode(p["tool_mode"])
@@ -127,6 +129,20 @@ class GfemNode(Node):
             f"scene {scene.name}: {m.tet_count} tets, {m.node_count} nodes on {device}; "
             f"{p['rate_hz']:g} Hz simulation (dt {self.sim.dt:g} s), {p['haptic_rate_hz']:g} Hz wrench"
         )
+
+    def _tf_publisher(self):
+        """The /tf publisher (tf2_ros's dynamic broadcaster QoS), or None where tf2_msgs is not
+        built or does not load: then /tf is recorded only, and this says so once."""
+        TFMessage = topics.tf_message_class()
+        reason = "tf2_msgs is not installed"
+        if TFMessage is not None:
+            try:
+                return self.create_publisher(TFMessage, topics.TF, topics.TF_QOS)
+            except Exception as e:  # a broken build: UnsupportedTypeSupport, a missing library
+                reason = f"tf2_msgs does not load ({e})"
+        self.get_logger().warning(f"{reason}: {topics.TF} is recorded but not broadcast "
+                                  "(tools/build_tf2_msgs.py builds it; make venv runs it)")
+        return None
 
     def get_logger(self):
         """The node's rcl logger, or once the context is shut down (SIGINT) the Python "gfem"
@@ -207,11 +223,14 @@ class GfemNode(Node):
             self.get_logger().warning(f"the device stayed {self.gate.settle} poses away from the last accepted pose: "
                                       "taken as a real move (re-homed device?)", throttle_duration_sec=1.0)
         self.sim.set_tool_pose(position, quaternion)  # normalises the quaternion (the one place that does)
-        if self.recorder is not None:  # the tool's frame for viewers of the file (see topics.TF)
+        if self.tf_pub is not None or self.recorder is not None:  # the tool's frame for viewers (topics.TF)
             stamp = msg.header.stamp if (msg.header.stamp.sec or msg.header.stamp.nanosec) else self._stamp()
             tf = adapt.tf_message_cdr([(self.params["world_frame"], self.params["tool_frame"], position,
                                         quaternion / np.linalg.norm(quaternion))], stamp)
-            self.recorder.write(topics.TF, tf)
+            if self.tf_pub is not None:
+                self.tf_pub.publish(tf)  # the very bytes the session records
+            if self.recorder is not None:
+                self.recorder.write(topics.TF, tf)
         with self._pose_lock:
             self._pose_seq += 1
             self._pose = (position, quaternion, msg.header.stamp, arrival, self._pose_seq)

@@ -16,7 +16,8 @@ from shape_msgs.msg import Mesh
 from visualization_msgs.msg import Marker
 
 __all__ = ["ANCHOR", "ANCHOR_QOS", "CUT_LINE", "CUT_QOS", "DIAGNOSTICS", "MESH_QOS", "POSE", "POSE_QOS", "SURFACE_MARKER",
-           "SURFACE_MESH", "SURFACE_POINTS", "TF", "TF_QOS", "TF_TYPE", "Topic", "WRENCH"]
+           "SURFACE_MESH", "SURFACE_POINTS", "TF", "TF_QOS", "TF_TYPE", "Topic", "WRENCH",
+           "tf_message_class"]
 
 # The device may publish best-effort or reliable: a best-effort reader accepts both; depth 1
 # because only the latest pose matters.
@@ -49,7 +50,18 @@ SURFACE_MESH = Topic("surface_mesh", Mesh, MESH_QOS)
 SURFACE_POINTS = Topic("surface_points", PointCloud2, 2)
 SURFACE_MARKER = Topic("surface_marker", Marker, 2, recorded=False)
 DIAGNOSTICS = Topic("/diagnostics", DiagnosticArray, 10)
-# world_frame -> tool_frame at each accepted pose: recorded in sessions, not published (the pinned
-# Jazzy wheels have no tf2_msgs to publish it with); a name and type, not a Topic (no class).
+# world_frame -> tool_frame at each accepted pose: broadcast (TF_QOS) and recorded in sessions.
+# A name and type, not a Topic: Jazzy has no tf2_msgs wheel, so the class exists only where
+# tools/build_tf2_msgs.py built it into the venv (`make venv` does); without it the node still
+# records /tf (its .msg ships with gfem_ros) but does not broadcast it.
 TF = "/tf"
 TF_TYPE = "tf2_msgs/msg/TFMessage"
+
+
+def tf_message_class():
+    """tf2_msgs.msg.TFMessage, or None where tf2_msgs is not built (see TF)."""
+    try:
+        from tf2_msgs.msg import TFMessage
+    except ImportError:
+        return None
+    return TFMessage

@@ -1,7 +1,8 @@
 """tf2_msgs/TFMessage as CDR bytes: the transforms RViz, Foxglove and Rerun place frames with.
 
-Bytes, not an rclpy message: the pinned Jazzy wheels have no tf2_msgs (nor tf2_ros), so there is
-no message class to build; the layout is TFMessage's (a sequence of geometry_msgs/TransformStamped).
+Bytes, not an rclpy message: the pinned Jazzy wheels have no tf2_msgs (nor tf2_ros), so a message
+class exists only where tools/build_tf2_msgs.py built one; the layout is TFMessage's (a sequence of
+geometry_msgs/TransformStamped), and the node publishes these bytes as they are where it can.
 """
 
 from __future__ import annotations

@@ -320,6 +320,101 @@ def test_separate_processes_node_and_teleop(ros_env, tmp_path):
         node.wait(timeout=20)
 
 
+def test_tool_frame_is_broadcast_on_tf_to_another_process(ros_env, tmp_path):
+    """world -> tool on /tf as tf2_msgs/TFMessage, as RViz and Foxglove read it: gfem_node in its
+    own process, this process the device and the listener. No wheel has tf2_msgs: the venv's is
+    built by tools/build_tf2_msgs.py (make venv), and this is the test that it works."""
+    log = open(tmp_path / "gfem_node.log", "w+")
+    node = subprocess.Popen([sys.executable, "-m", "gfem_ros.node", "--ros-args", "--params-file", "config/gfem.yaml",
+                             *sum((["-p", s] for s in SCENE), []), "-p", "marker_hz:=0.0"],
+                            env=ros_env, stdout=log, stderr=subprocess.STDOUT, text=True)
+    try:
+        import rclpy
+        from geometry_msgs.msg import PoseStamped
+        from tf2_msgs.msg import TFMessage
+
+        from gfem_ros.topics import TF_QOS
+
+        rclpy.init()
+        try:
+            listener = rclpy.create_node("test_tf_listener")
+            received = []
+            listener.create_subscription(TFMessage, "/tf", received.append, TF_QOS)
+            pose_pub = listener.create_publisher(PoseStamped, "tool/measured_cp", 10)
+            position = [0.001, -0.002, 0.005]  # 5 mm over the block's top face, as the Device
+            sent = {}  # stamp (sec, nanosec) of each pose sent
+            deadline = time.monotonic() + 120  # the node is up once kernels load (cached)
+            while time.monotonic() < deadline and len(received) < 20:
+                stamp = listener.get_clock().now().to_msg()
+                sent[(stamp.sec, stamp.nanosec)] = True
+                pose_pub.publish(adapt.pose_stamped_msg(position, [0.0, 0.0, 0.0, 1.0], stamp, "world"))
+                rclpy.spin_once(listener, timeout_sec=0.02)
+                assert node.poll() is None, (tmp_path / "gfem_node.log").read_text()
+            assert len(received) >= 20, ("no /tf from gfem_node", (tmp_path / "gfem_node.log").read_text())
+            (info,) = listener.get_publishers_info_by_topic("/tf")
+            assert info.node_name == "gfem" and info.topic_type == "tf2_msgs/msg/TFMessage"
+            for msg in received:
+                (t,) = msg.transforms
+                assert t.header.frame_id == "world" and t.child_frame_id == "tool"
+                assert (t.header.stamp.sec, t.header.stamp.nanosec) in sent  # stamped with the pose it places
+                tr, q = t.transform.translation, t.transform.rotation
+                assert np.allclose([tr.x, tr.y, tr.z], position, atol=1e-12)
+                assert np.allclose([q.x, q.y, q.z, q.w], [0.0, 0.0, 0.0, 1.0], atol=1e-12)
+            listener.destroy_node()
+        finally:
+            rclpy.try_shutdown()
+    finally:
+        node.terminate()
+        node.wait(timeout=20)
+    assert "is recorded but not broadcast" not in (tmp_path / "gfem_node.log").read_text()
+
+
+def test_without_tf2_msgs_the_node_records_tf_and_says_so_once(ros_env, tmp_path):
+    """A venv where tools/build_tf2_msgs.py did not run (here: tf2_msgs shadowed by a package
+    that fails to import): the node runs, warns once, has no /tf publisher, and records /tf."""
+    shadow = tmp_path / "shadow" / "tf2_msgs"
+    shadow.mkdir(parents=True)
+    (shadow / "__init__.py").write_text('raise ImportError("hidden by the test")\n')
+    env = dict(ros_env, PYTHONPATH=f"{shadow.parent}:{ros_env.get('PYTHONPATH', '')}")
+    session = tmp_path / "session.mcap"
+    log = open(tmp_path / "gfem_node.log", "w+")
+    node = subprocess.Popen([sys.executable, "-m", "gfem_ros.node", "--ros-args", "--params-file", "config/gfem.yaml",
+                             *sum((["-p", s] for s in SCENE), []), "-p", "marker_hz:=0.0", "-p", f"record:={session}"],
+                            env=env, stdout=log, stderr=subprocess.STDOUT, text=True)
+    try:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseStamped
+
+        rclpy.init()
+        try:
+            listener = rclpy.create_node("test_tf_listener")
+            received = []
+            listener.create_subscription(DiagnosticArray, "/diagnostics", received.append, 10)
+            pose_pub = listener.create_publisher(PoseStamped, "tool/measured_cp", 10)
+            poses = lambda: [int(kv.value) for m in received for kv in m.status[0].values if kv.key == "poses_received"]  # noqa: E731
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline and not any(n > 20 for n in poses()):
+                pose = adapt.pose_stamped_msg([0.0, 0.0, 0.005], [0.0, 0.0, 0.0, 1.0], listener.get_clock().now().to_msg(), "world")
+                pose_pub.publish(pose)
+                rclpy.spin_once(listener, timeout_sec=0.02)
+                assert node.poll() is None, (tmp_path / "gfem_node.log").read_text()
+            assert any(n > 20 for n in poses()), (tmp_path / "gfem_node.log").read_text()
+            assert listener.get_publishers_info_by_topic("/tf") == []
+            listener.destroy_node()
+        finally:
+            rclpy.try_shutdown()
+    finally:
+        node.terminate()  # SIGTERM finishes the recording
+        node.wait(timeout=20)
+    text = (tmp_path / "gfem_node.log").read_text()
+    assert text.count("tf2_msgs is not installed: /tf is recorded but not broadcast") == 1, text
+    from gfem_ros.recording.reader import read_messages
+
+    tfs = [adapt.tf_message_from_cdr(data) for _, _, _, data in read_messages(session, "/tf")]
+    assert len(tfs) > 20 and all(t[0][:2] == ("world", "tool") for t in tfs)
+
+
 def test_teleop_motions_are_smooth_and_touch_the_surface():
     from gfem_sim import motions as teleop
 

@@ -11,7 +11,9 @@ from setuptools import find_packages
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("gfem_sim", "gfem_ros", "gfem_app", "msg_adapters")
-OPTIONAL = {"newton"}  # the VBD peer of `gfem bench tradeoff`: an extra ("peers"), imported lazily
+# newton: the VBD peer of `gfem bench tradeoff`, an extra ("peers"), imported lazily. tf2_msgs: no
+# wheel exists; tools/build_tf2_msgs.py builds it (make venv), and the node runs without it.
+OPTIONAL = {"newton", "tf2_msgs"}
 
 
 def _install_requires() -> list[str]:
