@@ -439,15 +439,21 @@ def test_config_file_lists_every_parameter_with_its_default():
     assert values == {s.name: s.default for s in SPECS}
 
 
-def test_solver_preset_and_tolerance_parameters_choose_the_accurate_solve(device):
-    """`solver_preset: pcg` with a `tolerance` gives the node CG preconditioned by the V-cycle to
-    that residual; the defaults ('' and 0) keep the scene's own solver."""
+def test_solver_preset_and_tolerance_parameters_choose_the_solve(device):
+    """The defaults ('' and 0) keep the scene's own solver (the block's: preset accurate, Newton
+    to 1e-5, at most 10); `solver_preset: pcg` with a `tolerance` gives CG preconditioned by the
+    V-cycle to that residual; `paper` the paper's cycle; newton_* override the preset's."""
     from gfem_ros.parameters import SPECS, simulation
     from gfem_sim.linalg.mg_pcg import MultigridPCG
     from gfem_sim.linalg.multigrid import GalerkinMultigrid
 
     params = {**{s.name: s.default for s in SPECS}, "resolution": 1000}
-    default = simulation(params, device)
-    assert isinstance(default.solver.linear, GalerkinMultigrid)
-    accurate = simulation({**params, "solver_preset": "pcg", "tolerance": 1e-4}, device)
-    assert isinstance(accurate.solver.linear, MultigridPCG) and accurate.solver.linear.cg.tol == 1e-4
+    default = simulation(params, device).solver
+    assert isinstance(default.linear, MultigridPCG) and default.linear.cg.tol == 1e-2
+    assert (default.newton_iterations, default.newton_tol) == (10, 1e-5)
+    pcg = simulation({**params, "solver_preset": "pcg", "tolerance": 1e-4}, device).solver
+    assert isinstance(pcg.linear, MultigridPCG) and pcg.linear.cg.tol == 1e-4
+    paper = simulation({**params, "solver_preset": "paper"}, device).solver
+    assert isinstance(paper.linear, GalerkinMultigrid) and paper.newton_iterations == 1
+    capped = simulation({**params, "newton_iterations": 3, "newton_tol": 1e-6}, device).solver
+    assert (capped.newton_iterations, capped.newton_tol) == (3, 1e-6)

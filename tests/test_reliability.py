@@ -72,7 +72,7 @@ def test_cut_line_checks():
     assert check_cut_line(np.array([[-0.03, 0, 0.001], [0.03, 0, 0.001]]), "", "world", BOUNDS, 0.02) is None
 
 
-DIVERGING = {"smoother": "damped_jacobi", "pre_sweeps": 1, "coarse_iterations": 2, "newton_iterations": 1}
+DIVERGING = {"preset": "paper", "smoother": "damped_jacobi", "pre_sweeps": 1, "coarse_iterations": 2, "newton_iterations": 1}
 
 
 def _press(sim, steps=60):

@@ -122,8 +122,9 @@ def device():
 
 
 def _sim(scene_name, device, **kwargs):
+    """The scene as gfem_node steps it (its default solver: the scene's, preset accurate)."""
     scene = load_scene(scene_name, resolution=kwargs.pop("resolution", 2000))
-    return Simulation(scene, device, device_tool(scene), solver_overrides={"newton_iterations": 2}, **kwargs)
+    return Simulation(scene, device, device_tool(scene), **kwargs)
 
 
 def test_anchor_pins_moves_and_releases(device):
@@ -256,7 +257,7 @@ def test_export_writes_a_watertight_surface_that_loads_back_as_a_rest_shape(devi
 
 
 def test_ductile_ball_is_stable_at_the_node_rate(device):
-    # The node's default rate (100 Hz, dt = 10 ms) with its default 2 Newton iterations; a palpating
+    # The node's default rate (100 Hz, dt = 10 ms) with its default solver; a palpating
     # tool pressing 6 mm (plastic flow in every press) at up to 0.1 m/s: no step may diverge.
     sim = _sim("ball", device, resolution="5k")
     top = sim.scene.mesh.vertices[:, 2].max()
