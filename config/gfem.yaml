@@ -15,9 +15,13 @@ gfem:
     mesh_publish_hz: 30.0
     marker_hz: 5.0
     world_frame: world
+    instruments: [tool]  # read-only; each name <n> has <n>_frame, <n>_shape, ... and topics <n>/...
     tool_frame: tool
     tool_shape: sphere  # read-only
     tool_radius: 0.005  # read-only
+    tool_friction: -1.0  # read-only
+    tool_jaw_length: 0.02  # read-only
+    tool_max_jaw_angle: 1.0  # read-only
     max_force: 10.0
     force_scale: 1.0
     pose_scale: 1.0

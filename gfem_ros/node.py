@@ -10,15 +10,19 @@ inside it, ADD again with the same id and size moves them along, DELETE / DELETE
 the `tool_mode` parameter (brush: the tool grabs and drags the surface it touches) and the
 `~/save` service (std_srvs/Trigger: the tet mesh and the watertight surface into `export_dir`).
 
-Three threads, data flowing one way through two locks:
+Instruments (`instruments` parameter, default one, `tool`): each has its own pose, jaw and wrench
+topics and haptic loop (gfem_ros/instruments.py); all their wrenches come from one step.
+
+Threads, data flowing one way through locks:
   * ROS I/O: a SingleThreadedExecutor (subscriptions, the reset and save services, parameter
     changes, /diagnostics). The latest pose wins: it overwrites the previous one, nothing queues.
   * simulation: steps at `rate_hz` against the monotonic clock, then hands the new local contact
     model to the haptic loop and publishes the surface (mesh on topology change, points at
     `mesh_publish_hz`, marker at `marker_hz`).
-  * haptic: at `haptic_rate_hz` renders the force at the latest pose from the local contact model
-    (gfem_sim.haptics: clamped, passive) and publishes it in the tool frame, stamped with the
-    stamp of the pose it answers, so any subscriber can read the pose-to-wrench latency.
+  * haptic, one per instrument: at `haptic_rate_hz` renders the force at the instrument's latest
+    pose from its local contact model (gfem_sim.haptics: clamped, passive) and publishes it in its
+    frame, stamped with the stamp of the pose it answers, so any subscriber can read the
+    pose-to-wrench latency.
 Deadline misses of both loops are counted and reported on /diagnostics, never hidden.
 """
 
@@ -33,7 +37,7 @@ import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PolygonStamped, PoseStamped
+from geometry_msgs.msg import PolygonStamped
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
@@ -44,14 +48,13 @@ from visualization_msgs.msg import Marker
 
 from gfem_ros import parameters, topics
 from gfem_ros.input_checks import check_cut_line, PoseGate
+from gfem_ros.instruments import InstrumentIO
 from gfem_ros.rate import FixedRate
 from gfem_ros.recording.session import SessionRecorder
 from gfem_ros.recording.writer import RecordingError
 import gfem_sim
 from gfem_sim import logs
 from gfem_sim.errors import GfemError
-from gfem_sim.fem.contact import quaternion_to_matrix
-from gfem_sim.haptics.rendering import HapticModel
 from gfem_sim.kernels import prepare_kernels
 import msg_adapters as adapt
 
@@ -63,8 +66,18 @@ class GfemNode(Node):
         for spec in parameters.SPECS:
             self.declare_parameter(spec.name, spec.default, parameters.descriptor(spec))
         p = {spec.name: self.get_parameter(spec.name).value for spec in parameters.SPECS}
+        reason = parameters.check("instruments", p["instruments"])
+        if reason:
+            raise GfemError(f"parameter {reason}")
+        self._specs = {spec.name: spec for spec in parameters.SPECS}
+        for instrument in p["instruments"]:  # the default instrument's are in SPECS already
+            for spec in parameters.instrument_specs(instrument):
+                if spec.name not in self._specs:
+                    self.declare_parameter(spec.name, spec.default, parameters.descriptor(spec))
+                    self._specs[spec.name] = spec
+                    p[spec.name] = self.get_parameter(spec.name).value
         for name_, value in p.items():
-            reason = parameters.check(name_, value)
+            reason = parameters.check(name_, value, self._specs[name_])
             if reason:
                 raise GfemError(f"parameter {reason}")
         self.params = p
@@ -74,13 +87,7 @@ class GfemNode(Node):
         self.sim = parameters.simulation(p, device)
         scene = self.sim.scene
         prepare_kernels(device)
-        self.haptic = HapticModel(max_force=p["max_force"])
         self.bounds = self.sim.scene.mesh.bounds
-        self.gate = self._pose_gate()
-        self._haptic_lock = threading.Lock()
-        self._pose_lock = threading.Lock()
-        self._pose = None  # (position, quaternion, stamp msg, arrival monotonic, sequence) in scene units
-        self._pose_seq = 0
         self._record_failed = False
         self._record_error = ""
         # Reset and save requests go into the simulation's queue (so a session records them as
@@ -94,23 +101,22 @@ class GfemNode(Node):
             "wrenches_published": 0, "meshes_published": 0, "points_published": 0, "markers_published": 0,
             "non_finite_steps": 0, "resets": 0, "rollbacks": 0, "unrecovered_steps": 0, "cuts_missed": 0,
             "pose_resettles": 0, "poses_too_old": 0, "anchors_received": 0, "anchors_rejected": 0, "saves": 0,
+            "jaws_received": 0, "jaws_rejected": 0,
         }
         self._step_ms = deque(maxlen=1000)
         self._local_ms = deque(maxlen=1000)
         self._latency_ms = deque(maxlen=5000)
         self._last_report = None
         self._sim_rate = FixedRate(p["rate_hz"])
-        self._haptic_rate = FixedRate(p["haptic_rate_hz"])
         # Where the counters of this run start (the first step, then each reset): (monotonic time,
         # sim deadline misses, haptic ticks, haptic deadline misses) then. None before the first step.
         self._epoch = None
 
         sub = lambda t, callback: self.create_subscription(t.type, t.name, callback, t.qos)  # noqa: E731
         pub = lambda t: self.create_publisher(t.type, t.name, t.qos)  # noqa: E731
-        self.pose_sub = sub(topics.POSE, self._on_pose)
+        self.instruments = [InstrumentIO(self, name) for name in self.sim.instruments]
         self.cut_sub = sub(topics.CUT_LINE, self._on_cut_line)
         self.anchor_sub = sub(topics.ANCHOR, self._on_anchor)
-        self.wrench_pub = pub(topics.WRENCH)
         self.mesh_pub = pub(topics.SURFACE_MESH)
         self.points_pub = pub(topics.SURFACE_POINTS)
         self.marker_pub = pub(topics.SURFACE_MARKER)
@@ -125,8 +131,17 @@ class GfemNode(Node):
         m = self.sim.model
         self.get_logger().info(
             f"scene {scene.name}: {m.tet_count} tets, {m.node_count} nodes on {device}; "
-            f"{p['rate_hz']:g} Hz simulation (dt {self.sim.dt:g} s), {p['haptic_rate_hz']:g} Hz wrench"
+            f"{p['rate_hz']:g} Hz simulation (dt {self.sim.dt:g} s), {p['haptic_rate_hz']:g} Hz wrench; "
+            f"instruments {', '.join(f'{i.name} ({i.instrument.shape})' for i in self.instruments)}"
         )
+
+    # The first instrument's side, under the names the one-tool node had (tests, tools read them).
+    pose_sub = property(lambda self: self.instruments[0].pose_sub)
+    wrench_pub = property(lambda self: self.instruments[0].wrench_pub)
+    haptic = property(lambda self: self.instruments[0].haptic)
+    gate = property(lambda self: self.instruments[0].gate)
+    _pose = property(lambda self: self.instruments[0].pose)
+    _haptic_rate = property(lambda self: self.instruments[0].rate)
 
     def get_logger(self):
         """The node's rcl logger, or once the context is shut down (SIGINT) the Python "gfem"
@@ -147,7 +162,8 @@ class GfemNode(Node):
             self.get_logger().error(f"recording not started: {e} (the simulation goes on)")
             return
         self._recorded = {}
-        for endpoint in (self.pose_sub, self.cut_sub, self.anchor_sub, self.wrench_pub, self.mesh_pub, self.points_pub, self.diag_pub):
+        endpoints = [e for i in self.instruments for e in i.endpoints]
+        for endpoint in (*endpoints, self.cut_sub, self.anchor_sub, self.mesh_pub, self.points_pub, self.diag_pub):
             topic = endpoint.topic_name  # resolved, as ros2 bag records it
             self.recorder.add_topic(topic, _type_name(endpoint.msg_type), endpoint.qos_profile)
             self._recorded[endpoint] = topic
@@ -166,11 +182,23 @@ class GfemNode(Node):
         publisher.publish(data)
         self._record(publisher, data)
 
+    record, publish = _record, _publish  # for the instruments (gfem_ros/instruments.py)
+
+    def record_frame(self, frame: str, position, quaternion, stamp) -> None:
+        """An accepted pose as the world -> `frame` transform on /tf (see topics.TF), if recording."""
+        if self.recorder is not None:
+            stamp = stamp if (stamp.sec or stamp.nanosec) else self._stamp()
+            tf = adapt.tf_message_cdr([(self.params["world_frame"], frame, position, quaternion / np.linalg.norm(quaternion))], stamp)
+            self.recorder.write(topics.TF, tf)
+
     # -- life cycle ------------------------------------------------------------------------------
     def start(self) -> None:
         """Start the simulation and haptic threads (the executor is the caller's)."""
         self._publish_mesh()
-        for target, name in ((self._simulation_loop, "gfem-simulation"), (self._haptic_loop, "gfem-haptic")):
+        loops = [(self._simulation_loop, "gfem-simulation")]
+        loops += [(lambda i=i: self._until_shutdown(lambda: i.render(self._stop, self._latency_ms.append)), f"gfem-haptic-{i.name}")
+                  for i in self.instruments]
+        for target, name in loops:
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
             self._threads.append(t)
@@ -190,33 +218,6 @@ class GfemNode(Node):
         return super().destroy_node()
 
     # -- inputs (executor thread) ----------------------------------------------------------------
-    def _on_pose(self, msg: PoseStamped) -> None:
-        arrival = time.monotonic()
-        self._record(self.pose_sub, msg)  # as received, bad ones included
-        position, quaternion, stamp, frame = adapt.pose_from_msg(msg)
-        position = self.params["pose_scale"] * position + np.asarray(self.params["pose_offset"], float)
-        settled = self.gate.resettled
-        ok, reason = self.gate.check(position, quaternion, stamp, frame, 1e-9 * self.get_clock().now().nanoseconds)
-        if not ok:
-            if self.gate.refused == "too_old":
-                self.stats["poses_too_old"] += 1
-            self._reject("poses_rejected", f"tool pose rejected: {reason}")
-            return
-        if self.gate.resettled != settled:
-            self.stats["pose_resettles"] += 1
-            self.get_logger().warning(f"the device stayed {self.gate.settle} poses away from the last accepted pose: "
-                                      "taken as a real move (re-homed device?)", throttle_duration_sec=1.0)
-        self.sim.set_tool_pose(position, quaternion)  # normalises the quaternion (the one place that does)
-        if self.recorder is not None:  # the tool's frame for viewers of the file (see topics.TF)
-            stamp = msg.header.stamp if (msg.header.stamp.sec or msg.header.stamp.nanosec) else self._stamp()
-            tf = adapt.tf_message_cdr([(self.params["world_frame"], self.params["tool_frame"], position,
-                                        quaternion / np.linalg.norm(quaternion))], stamp)
-            self.recorder.write(topics.TF, tf)
-        with self._pose_lock:
-            self._pose_seq += 1
-            self._pose = (position, quaternion, msg.header.stamp, arrival, self._pose_seq)
-        self.stats["poses_received"] += 1
-
     def _on_cut_line(self, msg: PolygonStamped) -> None:
         self._record(self.cut_sub, msg)
         polyline, frame = adapt.polyline_from_msg(msg)
@@ -272,6 +273,8 @@ class GfemNode(Node):
         # the counters on /diagnostics count every one.
         self.get_logger().warning(message, throttle_duration_sec=1.0)
 
+    reject = _reject
+
     def _on_reset(self, request, response):
         done = threading.Event()
         self._resets.append(done)  # before the request: the step that serves it finds it
@@ -289,14 +292,16 @@ class GfemNode(Node):
                 return False
         return True
 
-    def _pose_gate(self) -> PoseGate:
+    def make_pose_gate(self) -> PoseGate:
         p = self.params
         return PoseGate(p["pose_frame"], self.bounds, p["workspace_margin"], p["max_pose_jump"], p["max_stamp_lead"],
                         max_age=p["max_stamp_age"])
 
+    _pose_gate = make_pose_gate
+
     def _on_set_parameters(self, changes):
         for change in changes:
-            reason = parameters.check(change.name, change.value)
+            reason = parameters.check(change.name, change.value, self._specs.get(change.name))
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
         for change in changes:
@@ -307,14 +312,16 @@ class GfemNode(Node):
             elif change.name == "stiffness_every":
                 self.sim.set_stiffness_every(change.value)
             elif change.name == "haptic_rate_hz":
-                self._haptic_rate.set_rate(change.value)
+                for i in self.instruments:
+                    i.rate.set_rate(change.value)
             elif change.name == "tool_mode":
                 self.sim.set_tool_mode(change.value)
             elif change.name == "max_force":
-                with self._haptic_lock:
-                    self.haptic.max_force = float(change.value)
+                for i in self.instruments:
+                    i.set_max_force(change.value)
             elif change.name in ("pose_frame", "workspace_margin", "max_pose_jump", "max_stamp_lead", "max_stamp_age"):
-                self.gate = self._pose_gate().carry_over(self.gate)
+                for i in self.instruments:
+                    i.gate = self._pose_gate().carry_over(i.gate)
         return SetParametersResult(successful=True)
 
     # -- simulation thread -----------------------------------------------------------------------
@@ -339,11 +346,9 @@ class GfemNode(Node):
             report = self.sim.step()
             if report.reset:
                 self._restart(epoch)
-            with self._haptic_lock:
-                if report.rolled_back:  # never render a diverged step: the force fades out instead
-                    self.haptic.update(_faded(self.sim.local_model))
-                else:
-                    self.haptic.update(self.sim.local_model)
+            for i in self.instruments:  # never render a diverged step: the force fades out instead
+                model = self.sim.local_models[i.name]
+                i.update(_faded(model) if report.rolled_back else model)
             if report.rolled_back:
                 self.stats["rollbacks"] += 1
                 self.stats["unrecovered_steps"] += int(not report.recovered)
@@ -393,8 +398,8 @@ class GfemNode(Node):
             window.clear()
         for key in ("rollbacks", "unrecovered_steps", "non_finite_steps", "cut_edges", "cuts_missed"):
             self.stats[key] = 0
-        with self._haptic_lock:
-            self.haptic = HapticModel(max_force=self.params["max_force"])
+        for i in self.instruments:
+            i.restart()
         self.stats["resets"] += 1
         if self._resets:
             self._resets.popleft().set()
@@ -415,31 +420,6 @@ class GfemNode(Node):
         vertices, triangles = self.sim.surface()
         self._publish(self.mesh_pub, adapt.mesh_cdr(vertices, triangles))
         self.stats["meshes_published"] += 1
-
-    # -- haptic thread ---------------------------------------------------------------------------
-    def _haptic_loop(self) -> None:
-        self._until_shutdown(self._render)
-
-    def _render(self) -> None:
-        answered = 0
-        while self._haptic_rate.wait(self._stop):
-            with self._pose_lock:
-                pose = self._pose
-            if pose is None:
-                # Nothing to answer yet: a wrench stamped with the node's clock would be followed by
-                # ones stamped with the device's, and the stamps would jump (back, if it lags).
-                continue
-            position, quaternion, stamp, arrival, seq = pose
-            with self._haptic_lock:
-                force, torque = self.haptic.force(position, dt=self._haptic_rate.period)
-            R = quaternion_to_matrix(quaternion)
-            scale = self.params["force_scale"]
-            msg = adapt.wrench_stamped_msg(scale * (R.T @ force), scale * (R.T @ torque), stamp, self.params["tool_frame"])
-            self._publish(self.wrench_pub, msg)
-            self.stats["wrenches_published"] += 1
-            if seq != answered:
-                answered = seq
-                self._latency_ms.append(1e3 * (time.monotonic() - arrival))
 
     # -- diagnostics (executor thread) -----------------------------------------------------------
     def _stamp(self):

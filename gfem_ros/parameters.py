@@ -14,8 +14,9 @@ import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
 import gfem_sim
-from gfem_sim.fem.contact import TOOL_SHAPES
+from gfem_sim.errors import GfemError
 from gfem_sim.fem.material import MATERIAL_PRESETS
+from gfem_sim.instruments import check_instrument_name, Instrument, INSTRUMENT_SHAPES
 from gfem_sim.simulation import device_tool, Simulation
 
 
@@ -47,9 +48,8 @@ SPECS = [
     Spec("mesh_publish_hz", 30.0, "surface_points rate (0: off)", (0.0, 240.0)),
     Spec("marker_hz", 5.0, "surface_marker rate for RViz (0: off)", (0.0, 60.0)),
     Spec("world_frame", "world", "frame_id of the scene: poses, cut lines and the surface are in it"),
-    Spec("tool_frame", "tool", "frame_id of the wrench (it is expressed in the tool's frame)"),
-    Spec("tool_shape", "sphere", "rigid tool of the device", read_only=True, choices=tuple(TOOL_SHAPES)),
-    Spec("tool_radius", 0.005, "tool radius [m]", (1e-4, 0.1), read_only=True),
+    Spec("instruments", ["tool"], "instrument names; each has its own <name>_* parameters and topics "
+         "<name>/measured_cp, <name>/contact_wrench (and <name>/jaw/measured_js for a grasper)", read_only=True),
     Spec("max_force", 10.0, "the wrench's force is capped at this [N] (the device's limit)", (0.0, 100.0)),
     Spec("force_scale", 1.0, "force sent to the device = force_scale * contact force", (0.0, 100.0)),
     Spec("pose_scale", 1.0, "scene position = pose_scale * device position + pose_offset", (0.01, 100.0)),
@@ -77,6 +77,26 @@ SPECS = [
     Spec("anchor_stiffness", 100.0, "anchor and brush springs: k = this x E x element size [N/m]", (1.0, 1.0e4), read_only=True),
     Spec("export_dir", "exports", "~/save writes the tet mesh (.vtu) and the surface (.obj) into this folder"),
 ]
+
+
+def instrument_specs(name: str) -> list[Spec]:
+    """The parameters of instrument `name` (for the default instrument "tool": tool_shape, ...)."""
+    return [
+        Spec(f"{name}_frame", name, f"frame_id of {name}'s wrench (it is expressed in the instrument's frame)"),
+        Spec(f"{name}_shape", "sphere", f"{name}'s shape (grasper: two capsule jaws hinged at its origin)", read_only=True,
+             choices=INSTRUMENT_SHAPES),
+        Spec(f"{name}_radius", 0.005, f"{name}'s radius [m] (capsule, blade, grasper jaws: of the segment)", (1e-4, 0.1),
+             read_only=True),
+        Spec(f"{name}_friction", -1.0, f"Coulomb mu between {name} and the tissue (-1: the scene material's)", (-1.0, 10.0),
+             read_only=True),
+        Spec(f"{name}_jaw_length", 0.02, f"grasper {name}: length of each jaw from the hinge [m]", (1e-3, 0.2), read_only=True),
+        Spec(f"{name}_max_jaw_angle", 1.0, f"grasper {name}: widest jaw angle [rad] (0: closed; jaw angles beyond are refused)",
+             (0.01, 3.0), read_only=True),
+    ]
+
+
+_TOOL_AT = [s.name for s in SPECS].index("max_force")
+SPECS[_TOOL_AT:_TOOL_AT] = instrument_specs("tool")  # where tool_frame, tool_shape and tool_radius always were
 BY_NAME = {s.name: s for s in SPECS}
 
 
@@ -93,11 +113,14 @@ def descriptor(spec: Spec) -> ParameterDescriptor:
     return d
 
 
-def check(name: str, value) -> str | None:
-    """Why `value` is not acceptable for parameter `name` (None: it is)."""
-    spec = BY_NAME.get(name)
+def check(name: str, value, spec: Spec | None = None) -> str | None:
+    """Why `value` is not acceptable for parameter `name` (None: it is); `spec`: its Spec, for
+    those not in SPECS (another instrument's)."""
+    spec = BY_NAME.get(name) if spec is None else spec
     if spec is None:
         return None
+    if name == "instruments":
+        return check_instrument_names(value)
     if spec.choices and value not in spec.choices:
         return f"{name} is {value!r}; allowed: {', '.join(spec.choices)}"
     if name in ("pose_offset", "cut_direction"):
@@ -111,6 +134,51 @@ def check(name: str, value) -> str | None:
     return None
 
 
+def check_instrument_names(names) -> str | None:
+    """Why `names` is not an acceptable `instruments` list (None: it is)."""
+    names = list(names)
+    if not names:
+        return "instruments must name at least one instrument"
+    if len(set(names)) != len(names):
+        return f"instruments {names}: each name once"
+    for n in names:
+        try:
+            check_instrument_name(n)
+        except GfemError as e:
+            return f"instruments: {e}"
+    return None
+
+
+def instrument_parameters(params: dict, name: str) -> dict:
+    """`name`'s parameters from `params`, defaults where missing (sessions recorded before
+    instruments existed hold only tool_shape and tool_radius)."""
+    return {s.name[len(name) + 1:]: params.get(s.name, s.default) for s in instrument_specs(name)}
+
+
+def instruments(params: dict, scene) -> list[Instrument]:
+    """The node's instruments, parked above the middle of the scene's top face (out of contact)."""
+    names = list(params.get("instruments", ["tool"]))
+    reason = check_instrument_names(names)
+    if reason:
+        raise GfemError(f"parameter {reason}")
+    out = []
+    for name in names:
+        p = instrument_parameters(params, name)
+        for spec in instrument_specs(name):
+            reason = check(spec.name, params.get(spec.name, spec.default), spec)
+            if reason:
+                raise GfemError(f"parameter {reason}")
+        grasper = p["shape"] == "grasper"
+        tool = device_tool(scene, "capsule" if grasper else p["shape"], p["radius"], params["contact_smoothing"])
+        if p["friction"] >= 0.0:
+            tool = replace(tool, friction=float(p["friction"]))
+        if grasper:  # the hinge high enough that the open jaws clear the surface
+            lift = p["jaw_length"] * np.sin(0.5 * p["max_jaw_angle"])
+            tool = replace(tool, position=tool.position + np.array([0.0, 0.0, lift]))
+        out.append(Instrument(name, p["shape"], tool, jaw_length=p["jaw_length"], max_jaw_angle=p["max_jaw_angle"]))
+    return out
+
+
 def simulation(params: dict, device):
     """The `gfem_sim.simulation.Simulation` these node parameters describe, on `device` (the node
     and `gfem replay` build the same one). dt = 1 / rate_hz: each step advances the wall time it
@@ -122,7 +190,7 @@ def simulation(params: dict, device):
 
         scene = replace(scene, material=MATERIAL_PRESETS[p["material"]])
     return Simulation(
-        scene, device, tool=device_tool(scene, p["tool_shape"], p["tool_radius"], p["contact_smoothing"]),
+        scene, device, instruments=instruments(p, scene),
         solver_overrides={"grid": p["grid"] or None, "newton_iterations": p["newton_iterations"],
                           "preset": p.get("solver_preset") or None, "tolerance": p.get("tolerance") or None},
         cut_direction=p["cut_direction"], cut_depth=p["cut_depth"], stiffness_every=p["stiffness_every"],

@@ -11,12 +11,12 @@ from dataclasses import dataclass
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped, PoseStamped, WrenchStamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import PointCloud2
+from sensor_msgs.msg import JointState, PointCloud2
 from shape_msgs.msg import Mesh
 from visualization_msgs.msg import Marker
 
-__all__ = ["ANCHOR", "ANCHOR_QOS", "CUT_LINE", "CUT_QOS", "DIAGNOSTICS", "MESH_QOS", "POSE", "POSE_QOS", "SURFACE_MARKER",
-           "SURFACE_MESH", "SURFACE_POINTS", "TF", "TF_QOS", "TF_TYPE", "Topic", "WRENCH"]
+__all__ = ["ANCHOR", "ANCHOR_QOS", "CUT_LINE", "CUT_QOS", "DIAGNOSTICS", "JAW", "JAW_QOS", "MESH_QOS", "POSE", "POSE_QOS", "SURFACE_MARKER",
+           "SURFACE_MESH", "SURFACE_POINTS", "TF", "TF_QOS", "TF_TYPE", "Topic", "WRENCH", "WRENCH_DEPTH"]
 
 # The device may publish best-effort or reliable: a best-effort reader accepts both; depth 1
 # because only the latest pose matters.
@@ -29,6 +29,9 @@ MESH_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durabilit
 TF_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 # Anchor requests all count (pin, move, release), like cut lines.
 ANCHOR_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# A jaw angle is a state like a pose (CRTK measured_js): only the latest matters.
+JAW_QOS = POSE_QOS
+WRENCH_DEPTH = 10
 
 
 @dataclass(frozen=True)
@@ -41,10 +44,12 @@ class Topic:
     """Whether a session records it (the RViz marker is not: the surface is in surface_points)."""
 
 
+# The default instrument's (gfem_ros/instruments.py: every instrument <name> has <name>/...).
 POSE = Topic("tool/measured_cp", PoseStamped, POSE_QOS)
+JAW = Topic("tool/jaw/measured_js", JointState, JAW_QOS)
 CUT_LINE = Topic("cut_line", PolygonStamped, CUT_QOS)
 ANCHOR = Topic("anchor", Marker, ANCHOR_QOS)
-WRENCH = Topic("tool/contact_wrench", WrenchStamped, 10)
+WRENCH = Topic("tool/contact_wrench", WrenchStamped, WRENCH_DEPTH)
 SURFACE_MESH = Topic("surface_mesh", Mesh, MESH_QOS)
 SURFACE_POINTS = Topic("surface_points", PointCloud2, 2)
 SURFACE_MARKER = Topic("surface_marker", Marker, 2, recorded=False)

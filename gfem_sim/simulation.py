@@ -33,6 +33,7 @@ from gfem_sim.fem.attachments import Attachments, checked_sphere, Springs
 from gfem_sim.fem.contact import quaternion_to_matrix, Tool
 from gfem_sim.fem.fracture import apply_cut_edges, find_cut_edges, swept_polyline_triangles
 from gfem_sim.haptics.local_model import LocalContactSolver
+from gfem_sim.instruments import combine_wrenches, Instrument
 from gfem_sim.haptics.rendering import LocalContactModel
 from gfem_sim.host_copy import HostCopies
 from gfem_sim.indentation import indentation_tool
@@ -42,7 +43,7 @@ from gfem_sim.state import State
 from gfem_sim.export import export_surface, export_tet_mesh
 from gfem_sim.visual import build_visual_surface
 
-__all__ = ["Simulation", "StepReport", "device_tool"]
+__all__ = ["InstrumentStep", "Simulation", "StepReport", "device_tool"]
 
 
 # The per-step checks reduce on the device and read back two numbers, not the node arrays (one
@@ -64,6 +65,22 @@ def _squared_norms(r: wp.array(dtype=wp.vec3d), b: wp.array(dtype=wp.vec3d), out
     i = wp.tid()
     wp.atomic_add(out, 0, wp.dot(r[i], r[i]))
     wp.atomic_add(out, 1, wp.dot(b[i], b[i]))
+
+
+@dataclass
+class InstrumentStep:
+    """What one instrument did in a step: the pose and jaw angle it used, its wrench."""
+
+    position: np.ndarray
+    """[m] (3,), world frame."""
+    orientation: np.ndarray
+    """Unit quaternion (x, y, z, w)."""
+    jaw: float | None
+    """Jaw angle [rad] (None: not a grasper)."""
+    force: np.ndarray
+    """Force on the instrument [N], world frame (all its tools)."""
+    torque: np.ndarray
+    """Torque on it about its origin [N m], world frame."""
 
 
 @dataclass
@@ -109,6 +126,9 @@ class StepReport:
     """The step diverged and was taken again from the last good state (see `Simulation.step`)."""
     recovered: bool = True
     """False: the safer retry diverged too; the body was held at the last good state, at rest."""
+    instruments: dict = None
+    """name -> `InstrumentStep` of every instrument, in the simulation's order (the first one's
+    pose and force are also `tool_position`, `tool_orientation` and `force`)."""
 
 
 def device_tool(scene, shape: str = "sphere", radius: float = 0.005, smoothing: float = 0.5) -> Tool:
@@ -144,19 +164,34 @@ class Simulation:
     anchor_stiffness: spring stiffness of anchors and the brush's grab, as a multiple of E h
     (attachments.py). brush_reach: how far [m] beyond the tool's surface the brush grabs (None:
     the tool's radius).
+    instruments: the instruments (gfem_sim.instruments) stepped together, each with its own pose,
+    jaw and wrench (None: one, "tool", of `tool`). The first one is "the tool" of the one-tool
+    calls (`set_tool_pose` without a name, `local_model`, `tool`, the brush).
     """
 
     def __init__(self, scene, device, tool: Tool | None = None, solver_overrides: dict | None = None,
                  cut_direction=(0.0, 0.0, -1.0), cut_depth: float = 0.02, stiffness_every: int = 1, dt: float | None = None,
                  max_speed: float = 50.0, energy_check_speed: float = 0.1, energy_tolerance: float = 0.1,
-                 anchor_stiffness: float = 100.0, brush_reach: float | None = None):
+                 anchor_stiffness: float = 100.0, brush_reach: float | None = None, instruments=None):
         self.scene = scene
         self.dt = float(scene.dt if dt is None else dt)
         self.model = scene.build_model(device)
         self.solver = make_scene_solver(scene, self.model, **(solver_overrides or {}))
         self.local_solver = LocalContactSolver(self.solver)
         """Computes the local contact model after each step (haptics/local_model.py)."""
-        self.tool = tool if tool is not None else device_tool(scene)
+        if instruments is None:
+            instruments = [Instrument("tool", "sphere" if tool is None else tool.shape, tool if tool is not None else device_tool(scene))]
+        self.instruments = {}
+        """name -> Instrument, in the order of their tools in the control."""
+        for inst in instruments:
+            if inst.name in self.instruments:
+                raise GfemError(f"instrument {inst.name!r} is listed twice; instrument names must be unique")
+            self.instruments[inst.name] = inst
+        self.first = instruments[0].name
+        self._tools = {name: inst.tools(inst.position, inst.orientation) for name, inst in self.instruments.items()}
+        """name -> the instrument's tools as last stepped (the start of the next step: friction)."""
+        self.tool = self._tools[self.first][0]
+        """The first instrument's (first) tool as last stepped."""
         self.cut_direction = np.asarray(cut_direction, float)
         self.cut_depth = float(cut_depth)
         self.stiffness_every = max(1, int(stiffness_every))
@@ -183,15 +218,32 @@ class Simulation:
         self.reset()
 
     # -- inputs (any thread) -----------------------------------------------------------------
-    def set_tool_pose(self, position, orientation) -> None:
-        """The tool pose for the next step: position [m] (3,), unit quaternion (x, y, z, w)."""
+    def instrument(self, name: str | None = None) -> Instrument:
+        """The instrument `name` (None: the first); GfemError listing the names if unknown."""
+        name = self.first if name is None else name
+        inst = self.instruments.get(name)
+        if inst is None:
+            raise GfemError(f"unknown instrument {name!r}; instruments: {', '.join(self.instruments)}")
+        return inst
+
+    def set_tool_pose(self, position, orientation, instrument: str | None = None) -> None:
+        """An instrument's pose for the next step (None: the first's): position [m] (3,), unit
+        quaternion (x, y, z, w)."""
+        name = self.instrument(instrument).name
         p = np.asarray(position, float)
         q = np.asarray(orientation, float)
         quaternion_to_matrix(q)  # raises GfemError on a zero or non-finite quaternion
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise GfemError(f"tool position must be 3 finite numbers, got {p.tolist()}")
         with self._lock:
-            self._pose = (p, q / np.linalg.norm(q))
+            self._poses[name] = (p, q / np.linalg.norm(q))
+
+    def set_jaw(self, angle: float, instrument: str | None = None) -> None:
+        """A grasper's jaw angle [rad] for the next step (0: closed; see gfem_sim.instruments)."""
+        inst = self.instrument(instrument)
+        a = inst.check_jaw(angle)
+        with self._lock:
+            self._jaws[inst.name] = a
 
     def cut(self, polyline, direction=None, depth: float | None = None, edges=None) -> None:
         """Queue a cut: `polyline` (k, 3) [m] swept `depth` along `direction`, applied next step.
@@ -255,8 +307,12 @@ class Simulation:
         """Back to the rest state now, dropping queued requests; the tool parked where it was
         set. Between steps of a session use `request_reset`, which a step report lists."""
         with self._lock:
-            self._pose = (self.tool.position.copy(), self.tool.orientation.copy())
+            # Each instrument where it was last stepped, jaws as they were (open at first).
+            self._poses = {name: (self._stepped[name][0].copy(), self._stepped[name][1].copy()) if hasattr(self, "_stepped")
+                           else (inst.position.copy(), inst.orientation.copy()) for name, inst in self.instruments.items()}
+            self._jaws = dict(getattr(self, "_jaws", {}))
             self._requests = []
+        self._stepped = dict(self._poses)
         self._reset_state()
 
     def _reset_state(self) -> None:
@@ -274,14 +330,16 @@ class Simulation:
         self.topology_version = 0
         self.visual = build_visual_surface(self.model.mesh)
         self._damaged_seen = 0
-        self._stiffness = np.zeros((3, 3))
-        self._torque_stiffness = np.zeros((3, 3))
-        self.local_model = LocalContactModel(self.tool.position.copy(), np.zeros(3), np.zeros(3), self._stiffness, self._torque_stiffness)
+        self._stiffness = {name: (np.zeros((3, 3)), np.zeros((3, 3))) for name in self.instruments}
+        self.local_models = {name: LocalContactModel(self._stepped[name][0].copy(), np.zeros(3), np.zeros(3), np.zeros((3, 3)),
+                                                     np.zeros((3, 3))) for name in self.instruments}
+        """name -> the instrument's local contact model for its haptic loop (haptics/rendering.py)."""
+        self.local_model = self.local_models[self.first]
 
     def step(self) -> StepReport:
         t0 = time.perf_counter()
         with self._lock:
-            (p, q), requests, self._requests = self._pose, self._requests, []
+            poses, jaws, requests, self._requests = dict(self._poses), dict(self._jaws), self._requests, []
         applied, exports, events = [], [], []
         cut_count = cut_mismatches = 0
         was_reset = refreshed = False
@@ -305,8 +363,18 @@ class Simulation:
             else:
                 events += self._attach_request(r)
             applied.append(r)
-        previous, self.tool = self.tool, replace(self.tool, position=p, orientation=q)
-        self.control.set_tools([self.tool], previous=[previous])  # friction drags along the step's motion
+        # All instruments' tools in one control, so one step gives every wrench; each starts the
+        # step where it was last stepped (friction drags the tissue along the step's motion).
+        tools, previous, spans = [], [], {}
+        for name, inst in self.instruments.items():
+            mine = inst.tools(*poses[name], jaws.get(name))
+            spans[name] = list(range(len(tools), len(tools) + len(mine)))
+            previous += self._tools[name]
+            tools += mine
+            self._tools[name] = mine
+        self._stepped = poses
+        self.tool = self._tools[self.first][0]
+        self.control.set_tools(tools, previous=previous)
         events += self._attach()
         solver, rolled_back, recovered = self.solver, False, True
         solver.step(self.state, self._next, self.control, self.dt)
@@ -329,10 +397,18 @@ class Simulation:
         residual = self._linear_residual(solver)  # before the local model, which reuses A, b and dv
         t1 = time.perf_counter()
         force, torque, _ = self.solver.contact_wrench(self.state, self.control, node_forces=False)
-        if self.steps % self.stiffness_every == 0 or not np.any(self._stiffness):
-            local = self.local_solver.stiffness(self.state, self.control, self.dt)
-            self._stiffness, self._torque_stiffness = local.stiffness, local.torque_stiffness
-        self.local_model = LocalContactModel(p.copy(), force[0], torque[0], self._stiffness, self._torque_stiffness, self.time)
+        steps = {}
+        for name, span in spans.items():
+            p, q = poses[name]
+            f, t = combine_wrenches(force[span], torque[span], [tools[k] for k in span], p)
+            K, Kt = self._stiffness[name]
+            if self.steps % self.stiffness_every == 0 or not np.any(K):
+                local = self.local_solver.stiffness(self.state, self.control, self.dt, tool=span, origin=p)
+                K, Kt = self._stiffness[name] = (local.stiffness, local.torque_stiffness)
+            self.local_models[name] = LocalContactModel(p.copy(), f, t, K, Kt, self.time)
+            steps[name] = InstrumentStep(p, q, jaws.get(name) if self.instruments[name].grasper else None, f, t)
+        self.local_model = self.local_models[self.first]
+        p, q = poses[self.first]
         local_ms = 1e3 * (time.perf_counter() - t1)
 
         damaged = self.state.damaged_edge_count
@@ -343,10 +419,10 @@ class Simulation:
         return StepReport(
             time=self.time, step_ms=1e3 * (time.perf_counter() - t0), local_model_ms=local_ms,
             damaged_edges=damaged, cut_edges=cut_count, cut_mismatches=cut_mismatches, topology_changed=changed,
-            residual=residual, finite=bool(np.all(np.isfinite(force))), force=force[0],
+            residual=residual, finite=bool(np.all(np.isfinite(force))), force=steps[self.first].force,
             tool_position=p, tool_orientation=q, cuts=cuts, commands=[r for r in applied if not isinstance(r, Cut)],
             requests=applied, exports=exports, reset=was_reset,
-            anchor_events=events, rolled_back=rolled_back, recovered=recovered,
+            anchor_events=events, rolled_back=rolled_back, recovered=recovered, instruments=steps,
         )
 
     def _refresh_visual(self) -> bool:
@@ -481,6 +557,7 @@ class Simulation:
         """The watertight visual surface now: vertices [m] (V, 3) and triangles (T, 3) int32."""
         return self.visual.vertices(self.positions() if positions is None else positions), self.visual.triangles
 
-    def tool_frame_wrench(self, force, torque) -> tuple[np.ndarray, np.ndarray]:
-        """A world-frame wrench expressed in the tool's frame (R^T f, R^T t)."""
-        return self.tool.to_tool_frame(force, torque)
+    def tool_frame_wrench(self, force, torque, instrument: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """A world-frame wrench expressed in an instrument's frame (R^T f, R^T t; None: the first's)."""
+        R = quaternion_to_matrix(self._stepped[self.instrument(instrument).name][1])
+        return R.T @ np.asarray(force, float), R.T @ np.asarray(torque, float)

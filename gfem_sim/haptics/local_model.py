@@ -75,10 +75,14 @@ class LocalContactSolver:
         self._cg = None
         self._mg = None
 
-    def stiffness(self, state: State, control: Control, dt: float, tool: int = 0, method: str | None = None,
+    def stiffness(self, state: State, control: Control, dt: float, tool=0, method: str | None = None,
                   refinements: int = 32, tol: float | None = None, max_iterations: int | None = None,
-                  warm_start: bool = True, stiffness_tol: float | None = None) -> LocalContactModel:
+                  warm_start: bool = True, stiffness_tol: float | None = None, origin=None) -> LocalContactModel:
         """The local contact model of `tool` at `state` for the haptic loop (haptics/rendering.py).
+
+        tool: a tool index, or the indices of the tools that move together as one instrument (a
+        grasper's jaws): their wrenches add up, and so do their nodes' stiffnesses. origin: the
+        point [m] torques are taken about and the model's position (None: the first tool's).
 
         Returns a LocalContactModel: the wrench on the tool and its derivative with respect to the
         tool's translation, including the tissue's response over one step: moving the tool by dp
@@ -124,26 +128,42 @@ class LocalContactSolver:
         method = self.method if method is None else method
         if method not in ("pcg", "direct", "refine"):
             raise SolverError(f"local contact model method is {method!r}; allowed: pcg, direct, refine")
-        if not 0 <= tool < control.tool_count:
-            raise SolverError(f"tool {tool} is not among the {control.tool_count} tools of this control")
-        force, torque, _ = self.solver.contact_wrench(state, control, node_forces=False)
-        Kc = wp.zeros(n, dtype=wp.mat33d, device=device)
-        points = wp.zeros(n, dtype=wp.vec3d, device=device)
-        wp.launch(contact_node_stiffness, dim=n, inputs=[state.positions, model.contact_area, model.fixed, control.tool_data, tool],
-                  outputs=[Kc, points], device=device)
+        tools = [int(tool)] if np.ndim(tool) == 0 else [int(k) for k in tool]
+        for k in tools:
+            if not 0 <= k < control.tool_count:
+                raise SolverError(f"tool {k} is not among the {control.tool_count} tools of this control")
+        all_force, all_torque, _ = self.solver.contact_wrench(state, control, node_forces=False)
+        p = np.array(control.tools[tools[0]].position if origin is None else origin, float)
+        lever_of = [control.tools[k].position - p for k in tools]
+        force = sum(all_force[k] for k in tools)
+        torque = sum(all_torque[k] + np.cross(lever_of[j], all_force[k]) for j, k in enumerate(tools))
         friction = self.solver.friction_reference(state)
-        if friction is not None and control.tools[tool].friction > 0.0:  # sticking nodes follow the tool tangentially
-            wp.launch(friction_node_stiffness, dim=n, inputs=[state.positions, friction[0], model.contact_area, model.fixed,
-                                                              control.tool_data, tool, friction[1]],
+        Kc_np = points_np = None
+        for k in tools:  # a node touches one jaw at a time, so its contact point is that jaw's
+            Kc = wp.zeros(n, dtype=wp.mat33d, device=device)
+            points = wp.zeros(n, dtype=wp.vec3d, device=device)
+            wp.launch(contact_node_stiffness, dim=n, inputs=[state.positions, model.contact_area, model.fixed, control.tool_data, k],
                       outputs=[Kc, points], device=device)
-        Kc_np = self.solver.host.to_host("Kc", Kc)  # pinned buffers, rewritten at the next call
-        points_np = self.solver.host.to_host("points", points)
-        if control.grab is not None and tool == 0:  # grabbed nodes: d(spring force)/d(tool motion) = k I
+            if friction is not None and control.tools[k].friction > 0.0:  # sticking nodes follow the tool tangentially
+                wp.launch(friction_node_stiffness, dim=n, inputs=[state.positions, friction[0], model.contact_area, model.fixed,
+                                                                  control.tool_data, k, friction[1]],
+                          outputs=[Kc, points], device=device)
+            Kc_k = self.solver.host.to_host("Kc", Kc)  # pinned buffers, rewritten at the next call
+            points_k = self.solver.host.to_host("points", points)
+            if Kc_np is None:
+                Kc_np, points_np = Kc_k, points_k
+                if len(tools) > 1:
+                    Kc_np, points_np = Kc_np.copy(), points_np.copy()
+            else:
+                touching = np.abs(Kc_k).reshape(n, -1).max(axis=1) > 0.0
+                Kc_np += Kc_k
+                points_np[touching] = points_k[touching]
+        tool = tuple(tools) if len(tools) > 1 else tools[0]  # the warm starts' key
+        if control.grab is not None and 0 in tools:  # grabbed nodes: d(spring force)/d(tool motion) = k I
             grab = control.grab
             np.add.at(Kc_np, grab.nodes, grab.stiffness[:, None, None] * np.eye(3))
             points_np[grab.nodes] = grab.targets
         active = np.flatnonzero(np.abs(Kc_np).reshape(n, -1).max(axis=1) > 0.0)
-        p = control.tools[tool].position
         K = np.zeros((3, 3))
         Kt = np.zeros((3, 3))
         info = {"method": method, "active_nodes": int(active.size), "iterations": [0, 0, 0], "residuals": [None, None, None],
@@ -153,7 +173,7 @@ class LocalContactSolver:
             self._warm.pop((tool, "force"), None)  # out of contact: the next contact starts afresh
             self._warm.pop((tool, "torque"), None)
             self.info = info
-            return LocalContactModel(position=np.array(p, float), force=force[tool], torque=torque[tool], stiffness=K, torque_stiffness=Kt)
+            return LocalContactModel(position=p, force=force, torque=torque, stiffness=K, torque_stiffness=Kt)
         self.solver.assemble_system(state, control, dt)
         free = (~model.constrained).astype(np.float64)
         pushes = [Kc_np[:, :, a] * free for a in range(3)]  # force on each node per unit tool motion along a
@@ -182,7 +202,7 @@ class LocalContactSolver:
                 K[:, a] = -node_df.sum(axis=0)
                 Kt[:, a] = -np.cross(lever, node_df).sum(axis=0)
         self.info = info
-        return LocalContactModel(position=np.array(p, float), force=force[tool], torque=torque[tool], stiffness=K, torque_stiffness=Kt)
+        return LocalContactModel(position=p, force=force, torque=torque, stiffness=K, torque_stiffness=Kt)
 
     def _pcg(self, Kc_np, active, lever, pushes, free, dt, tool, info, tol, max_iterations, warm_start, stiffness_tol):
         """K and Kt of `stiffness` by the "pcg" method (A assembled): the variational forms.
