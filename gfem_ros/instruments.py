@@ -88,10 +88,9 @@ class InstrumentIO:
         node = self.node
         node.record(self.jaw_sub, msg)
         try:
-            if len(msg.position) < 1:
-                raise GfemError("a jaw JointState needs position[0], the jaw angle [rad]")
-            node.sim.set_jaw(msg.position[0], self.name)
-        except GfemError as e:
+            angle, _ = adapt.jaw_from_msg(msg)
+            node.sim.set_jaw(angle, self.name)
+        except (GfemError, adapt.AdapterError) as e:
             node.reject("jaws_rejected", f"{self.name} jaw rejected: {e}")
             return
         node.stats["jaws_received"] += 1

@@ -18,6 +18,7 @@ from .geometry import (
     wrench_from_msg,
     wrench_stamped_msg,
 )
+from .joint_state import jaw_from_msg, jaw_state_msg
 from .marker import MarkerTriangles, marker_cdr, marker_msg, marker_triangles_from_cdr, marker_triangles_from_msg
 from .mesh import mesh_cdr, mesh_from_cdr, mesh_from_msg, mesh_msg
 from .pointcloud import pointcloud2_cdr, pointcloud2_msg, pointcloud2_points
@@ -25,6 +26,8 @@ from .tf import tf_message_cdr, tf_message_from_cdr
 
 __all__ = [
     "AdapterError",
+    "jaw_from_msg",
+    "jaw_state_msg",
     "MarkerTriangles",
     "marker_cdr",
     "marker_msg",

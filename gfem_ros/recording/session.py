@@ -19,6 +19,14 @@ make a replay deterministic, because which pose a step used depends on thread ti
                                           "stem"}); sessions before issue 19 wrote the first three
                                           on /gfem/step/attach, which replay still reads
 
+With several instruments (node parameter `instruments`) the first keeps the two topics above;
+every other instrument <name> has its own, and a grasper its jaw angle, written before the first
+instrument's pose (which starts the step in a replay):
+
+    /gfem/step/instrument/<name>/pose    PoseStamped    the pose step k used (not the first's)
+    /gfem/step/instrument/<name>/jaw     JointState     a grasper's jaw angle that step used
+    /gfem/step/instrument/<name>/wrench  WrenchStamped  its force (not the first's)
+
 The requests of a step are written in the order the step applied them (gfem_sim.commands), and
 a metadata record "gfem" holds the node's parameters at start-up (scene, resolution, rate,
 solver, ...); a parameter change that affects the simulation is one of the requests above.
@@ -36,6 +44,7 @@ import logging
 import time
 
 from geometry_msgs.msg import PolygonStamped, PoseStamped, WrenchStamped
+from sensor_msgs.msg import JointState
 import numpy as np
 from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message, serialize_message
@@ -59,6 +68,7 @@ STEP_CUT = "/gfem/step/cut"
 STEP_COMMAND = "/gfem/step/command"
 STEP_ATTACH = "/gfem/step/attach"  # sessions recorded before issue 19 (pin, release, mode)
 STEP_CUT_EDGES = "/gfem/step/cut_edges"
+STEP_INSTRUMENT = "/gfem/step/instrument/"  # + <name>/pose, <name>/jaw, <name>/wrench
 METADATA = "gfem"
 RUN_METADATA = "gfem_run"
 
@@ -79,6 +89,13 @@ class SessionRecorder:
                                  (STEP_CUT, "geometry_msgs/msg/PolygonStamped"), (STEP_COMMAND, "std_msgs/msg/String"),
                                  (STEP_CUT_EDGES, "std_msgs/msg/String")):
             self.mcap.add_topic(topic, type_name, self._default_qos)
+        names = list(parameters.get("instruments", ["tool"]))
+        for i, name in enumerate(names):
+            if i:
+                self.mcap.add_topic(f"{STEP_INSTRUMENT}{name}/pose", "geometry_msgs/msg/PoseStamped", self._default_qos)
+                self.mcap.add_topic(f"{STEP_INSTRUMENT}{name}/wrench", "geometry_msgs/msg/WrenchStamped", self._default_qos)
+            if parameters.get(f"{name}_shape") == "grasper":
+                self.mcap.add_topic(f"{STEP_INSTRUMENT}{name}/jaw", "sensor_msgs/msg/JointState", self._default_qos)
         self.error = None
 
     def add_topic(self, topic: str, type_name: str, qos) -> None:
@@ -106,9 +123,19 @@ class SessionRecorder:
                 self.write(STEP_CUT_EDGES, cut_edges_msg(sim.model.mesh, request), now)
             else:
                 self.write(STEP_COMMAND, command_msg(request), now)
+        steps = report.instruments or {}
+        for i, (name, step) in enumerate(steps.items()):  # the others' inputs before the step's trigger
+            if i:
+                self.write(f"{STEP_INSTRUMENT}{name}/pose", adapt.pose_stamped_msg(step.position, step.orientation, stamp, "world"), now)
+            if step.jaw is not None:
+                self.write(f"{STEP_INSTRUMENT}{name}/jaw", adapt.jaw_state_msg(step.jaw, stamp, f"{name}_jaw"), now)
         self.write(STEP_POSE, adapt.pose_stamped_msg(report.tool_position, report.tool_orientation, stamp, "world"), now)
         force, torque = sim.local_model.force, sim.local_model.torque
         self.write(STEP_WRENCH, adapt.wrench_stamped_msg(force, torque, stamp, "world"), now)
+        for i, name in enumerate(steps):
+            if i:
+                model = sim.local_models[name]
+                self.write(f"{STEP_INSTRUMENT}{name}/wrench", adapt.wrench_stamped_msg(model.force, model.torque, stamp, "world"), now)
 
     @property
     def dropped(self) -> int:
@@ -259,7 +286,7 @@ def replay(path, device: str = "cpu", progress: bool = True, export_dir=None) ->
     """Re-run a recorded session from its step inputs and compare with what was recorded.
 
     Returns the max deviation of the step wrench [N] (absolute and relative to the largest
-    recorded force), of the surface vertices [m] (every recorded `surface_points` frame, matched to
+    recorded force; every instrument's), of the surface vertices [m] (every recorded `surface_points` frame, matched to
     the step that preceded it in the file) and whether each recorded topology was reproduced;
     `cuts`, how many of them were applied as recorded (`cuts_with_recorded_edges`; sessions
     recorded before cut edges were recorded have none, and their cuts are recomputed) and by how
@@ -287,6 +314,17 @@ def replay(path, device: str = "cpu", progress: bool = True, export_dir=None) ->
             pending[-1][1:] = [cut_edges_from_msg(sim.model.mesh, text), *cut_sweep_from_msg(text)]
         elif topic in (STEP_COMMAND, STEP_ATTACH):
             pending.append(deserialize_message(data, String).data)
+        elif topic.startswith(STEP_INSTRUMENT):
+            name, kind = topic[len(STEP_INSTRUMENT):].rsplit("/", 1)
+            if kind == "pose":  # latest wins, like the first's: set now, used by the next step
+                position, quaternion, _, _ = adapt.pose_from_msg(deserialize_message(data, PoseStamped))
+                sim.set_tool_pose(position, quaternion, name)
+            elif kind == "jaw":
+                sim.set_jaw(adapt.jaw_from_msg(deserialize_message(data, JointState))[0], name)
+            elif kind == "wrench":
+                force, _, _, _ = adapt.wrench_from_msg(deserialize_message(data, WrenchStamped))
+                wrench_dev = max(wrench_dev, float(np.linalg.norm(sim.local_models[name].force - force)))
+                force_max = max(force_max, float(np.linalg.norm(force)))
         elif topic == STEP_POSE:
             position, quaternion, _, _ = adapt.pose_from_msg(deserialize_message(data, PoseStamped))
             for request in pending:
