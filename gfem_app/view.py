@@ -7,10 +7,14 @@ Rerun 0.41 opens an .mcap by itself and draws PoseStamped and PointCloud2, but n
 or WrenchStamped; this module logs what a session means, on the timeline "ros_time" (the log time):
   world/surface        Mesh3D: topology from `surface_mesh`, vertices from each `surface_points`
                        frame (same vertex order), so cuts and deformation both show
-  world/tool           Transform3D of `tool/measured_cp`, about one per mesh frame (the 1 kHz
-                       stream is subsampled), with a small sphere at its origin
-  world/tool/wrench    Arrows3D of the force on the tool (tool frame), one per mesh frame too
-  plots/wrench/*       Scalars |F|, fx, fy, fz (N): every sample, sent as columns
+  world/<name>         Transform3D of each instrument's `<name>/measured_cp` (default instrument:
+                       `tool`), about one per mesh frame (the 1 kHz stream is subsampled), with a
+                       small sphere at its origin (`world/<name>/tip`)
+  world/<name>/jaws    a grasper's two jaws (LineStrips3D, instrument frame) at the angle of its
+                       `<name>/jaw/measured_js`
+  world/<name>/wrench  Arrows3D of the force on the instrument (its frame), one per mesh frame too
+  plots/wrench/*       Scalars |F|, fx, fy, fz (N) of `tool`'s wrench: every sample, sent as columns;
+                       another instrument's under plots/<name>/wrench/*
   diagnostics/<status>/<key>   Scalars of every numeric KeyValue on `/diagnostics`
 The recorded pose is the device's, before the node's `pose_scale` / `pose_offset`: they are read
 from the session's "gfem" metadata record (the node's parameters), so the tool sits where the
@@ -45,9 +49,12 @@ APPLICATION_ID = "gfem"
 _ROLES = {  # (type, last topic name components) -> what it is
     ("shape_msgs/msg/Mesh", "surface_mesh"): "mesh",
     ("sensor_msgs/msg/PointCloud2", "surface_points"): "points",
-    ("geometry_msgs/msg/PoseStamped", "tool/measured_cp"): "pose",
-    ("geometry_msgs/msg/WrenchStamped", "tool/contact_wrench"): "wrench",
     ("diagnostic_msgs/msg/DiagnosticArray", "diagnostics"): "diagnostics",
+}
+_INSTRUMENT_ROLES = {  # (type, topic suffix) -> what it is, for the topics of each instrument <name>/...
+    ("geometry_msgs/msg/PoseStamped", "/measured_cp"): "pose",
+    ("geometry_msgs/msg/WrenchStamped", "/contact_wrench"): "wrench",
+    ("sensor_msgs/msg/JointState", "/jaw/measured_js"): "jaw",
 }
 _FALLBACK_FRAME_NS = 33_333_333  # subsampling period when the session has no surface frames
 _SCALAR_BLOCK = 100_000  # wrench samples per send_columns call
@@ -56,10 +63,24 @@ SESSION_METADATA = "gfem"  # the node's parameters (gfem_ros.recording.session.M
 
 
 def _role(topic: str, type_name: str) -> str | None:
+    """What a topic is: "mesh", "points", "diagnostics", or "pose", "wrench", "jaw" of an
+    instrument (see `_instrument`)."""
     for (role_type, suffix), role in _ROLES.items():
         if type_name == role_type and (topic == "/" + suffix or topic.endswith("/" + suffix)):
             return role
+    for (role_type, suffix), role in _INSTRUMENT_ROLES.items():
+        if type_name == role_type and topic.endswith(suffix) and not topic.startswith("/gfem/step/") \
+                and topic[: -len(suffix)].rsplit("/", 1)[-1]:
+            return role
     return None
+
+
+def _instrument(topic: str) -> str:
+    """The instrument a pose, wrench or jaw topic belongs to: the name before its suffix."""
+    for (_, suffix) in _INSTRUMENT_ROLES:
+        if topic.endswith(suffix):
+            return topic[: -len(suffix)].rsplit("/", 1)[-1]
+    raise ValueError(f"{topic}: not an instrument topic")
 
 
 def _message_class(type_name: str):
@@ -100,16 +121,17 @@ class _Logger:
     """Turns session messages into Rerun entities on one RecordingStream."""
 
     def __init__(self, rec: rr.RecordingStream, prefix: str, frame_ns: int, force_scale: float,
-                 pose_scale: float, pose_offset, tool_radius: float):
+                 pose_scale: float, pose_offset, tool_radius: float, instruments: dict | None = None):
         self.rec, self.frame_ns, self.force_scale = rec, frame_ns, force_scale
         self.pose_scale, self.pose_offset = float(pose_scale), np.asarray(pose_offset, float).reshape(3)
         self.tool_radius = tool_radius
+        self.instruments = instruments or {}  # name -> {"radius", "jaw_length"} from the session's parameters
         self.path = (lambda e: f"{prefix.strip('/')}/{e}") if prefix.strip("/") else (lambda e: e)
         self.faces = None
         self.vertex_count = 0
         self.skipped_frames = 0  # points frames with no topology yet, or another vertex count
-        self.last_pose_ns = self.last_wrench_ns = None
-        self.wrench_t, self.wrench_f = [], []
+        self.last_pose_ns, self.last_wrench_ns, self.last_jaw_ns = {}, {}, {}
+        self.wrench_t, self.wrench_f = {}, {}
         # Only "ros_time": Rerun's own "log_time" would stamp everything with the conversion's clock.
         rec.set_log_time_enabled(False)
         rec.log(self.path("world"), rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)  # ROS: z up
@@ -137,40 +159,59 @@ class _Logger:
         self.rec.log(self.path("world/surface"), rr.Mesh3D.from_fields(
             vertex_positions=P, vertex_normals=_vertex_normals(P, self.faces)))
 
-    def pose(self, t_ns: int, data: bytes) -> None:
-        if not self._due(self.last_pose_ns, t_ns):
+    def pose(self, t_ns: int, data: bytes, name: str = "tool") -> None:
+        if not self._due(self.last_pose_ns.get(name), t_ns):
             return  # decoded only when drawn: a session has ~1000 poses a second
         position, quaternion, _, _ = adapt.pose_from_msg(_deserialize(data, "geometry_msgs/msg/PoseStamped"))
         norm = np.linalg.norm(quaternion)
         q = quaternion / norm if norm > 0 else np.array([0.0, 0.0, 0.0, 1.0])
-        if self.last_pose_ns is None:  # the tool's sphere, in its own frame: logged once
-            self.rec.log(self.path("world/tool/tip"), rr.Points3D([[0.0, 0.0, 0.0]], radii=[self.tool_radius]), static=True)
-        self.last_pose_ns = t_ns
+        if name not in self.last_pose_ns:  # the instrument's sphere, in its own frame: logged once
+            radius = self.instruments.get(name, {}).get("radius", self.tool_radius)
+            self.rec.log(self.path(f"world/{name}/tip"), rr.Points3D([[0.0, 0.0, 0.0]], radii=[radius]), static=True)
+        self.last_pose_ns[name] = t_ns
         self._at(t_ns)
-        self.rec.log(self.path("world/tool"), rr.Transform3D(
+        self.rec.log(self.path(f"world/{name}"), rr.Transform3D(
             translation=self.pose_scale * position + self.pose_offset, quaternion=rr.Quaternion(xyzw=q)))
 
-    def wrench(self, t_ns: int, data: bytes) -> None:
+    def jaw(self, t_ns: int, data: bytes, name: str) -> None:
+        if not self._due(self.last_jaw_ns.get(name), t_ns):
+            return
+        try:
+            angle, _ = adapt.jaw_from_msg(_deserialize(data, "sensor_msgs/msg/JointState"))
+        except adapt.AdapterError:
+            return  # a refused jaw message (the node counted it): nothing to draw
+        self.last_jaw_ns[name] = t_ns
+        spec = self.instruments.get(name, {})
+        length = spec.get("jaw_length", 0.02)
+        tips = [length * np.array([np.cos(0.5 * angle), 0.0, s * np.sin(0.5 * angle)]) for s in (1.0, -1.0)]
+        self._at(t_ns)
+        # The jaws in the instrument frame (gfem_sim.instruments): from the hinge at its origin.
+        self.rec.log(self.path(f"world/{name}/jaws"), rr.LineStrips3D(
+            [[[0.0, 0.0, 0.0], tip] for tip in tips], radii=[spec.get("radius", self.tool_radius)], colors=[[160, 160, 170]]))
+
+    def wrench(self, t_ns: int, data: bytes, name: str = "tool") -> None:
         force, _, _, _ = adapt.wrench_from_msg(_deserialize(data, "geometry_msgs/msg/WrenchStamped"))
-        self.wrench_t.append(t_ns)
-        self.wrench_f.append(force)
-        if len(self.wrench_t) >= _SCALAR_BLOCK:
-            self.send_wrench_scalars()
-        if self._due(self.last_wrench_ns, t_ns):
-            self.last_wrench_ns = t_ns
+        self.wrench_t.setdefault(name, []).append(t_ns)
+        self.wrench_f.setdefault(name, []).append(force)
+        if len(self.wrench_t[name]) >= _SCALAR_BLOCK:
+            self.send_wrench_scalars(name)
+        if self._due(self.last_wrench_ns.get(name), t_ns):
+            self.last_wrench_ns[name] = t_ns
             self._at(t_ns)
-            # The wrench is in the tool frame: a child of world/tool, drawn from the tool origin.
-            self.rec.log(self.path("world/tool/wrench"), rr.Arrows3D(
+            # The wrench is in the instrument's frame: a child of world/<name>, drawn from its origin.
+            self.rec.log(self.path(f"world/{name}/wrench"), rr.Arrows3D(
                 origins=[[0.0, 0.0, 0.0]], vectors=[force * self.force_scale], colors=[[255, 80, 40]]))
 
-    def send_wrench_scalars(self) -> None:
-        if not self.wrench_t:
-            return
-        times = rr.TimeColumn(TIMELINE, timestamp=np.asarray(self.wrench_t, dtype="int64").astype("datetime64[ns]"))
-        F = np.asarray(self.wrench_f, dtype=np.float64)
-        for name, values in (("force_norm", np.linalg.norm(F, axis=1)), ("fx", F[:, 0]), ("fy", F[:, 1]), ("fz", F[:, 2])):
-            self.rec.send_columns(self.path(f"plots/wrench/{name}"), indexes=[times], columns=rr.Scalars.columns(scalars=values))
-        self.wrench_t, self.wrench_f = [], []
+    def send_wrench_scalars(self, only: str | None = None) -> None:
+        for name in [only] if only is not None else list(self.wrench_t):
+            if not self.wrench_t.get(name):
+                continue
+            times = rr.TimeColumn(TIMELINE, timestamp=np.asarray(self.wrench_t[name], dtype="int64").astype("datetime64[ns]"))
+            F = np.asarray(self.wrench_f[name], dtype=np.float64)
+            base = "plots/wrench" if name == "tool" else f"plots/{name}/wrench"
+            for key, values in (("force_norm", np.linalg.norm(F, axis=1)), ("fx", F[:, 0]), ("fy", F[:, 1]), ("fz", F[:, 2])):
+                self.rec.send_columns(self.path(f"{base}/{key}"), indexes=[times], columns=rr.Scalars.columns(scalars=values))
+            self.wrench_t[name], self.wrench_f[name] = [], []
 
     def diagnostics(self, t_ns: int, data: bytes) -> None:
         msg = _deserialize(data, "diagnostic_msgs/msg/DiagnosticArray")
@@ -229,13 +270,17 @@ def to_rerun(
             sinks.append(rr.GrpcSink())
         if sinks:
             rec.set_sinks(*sinks)
-    log = _Logger(rec, entity_prefix, frame_ns, force_scale, pose_scale, pose_offset, tool_radius)
-    handlers = {"mesh": log.mesh, "points": log.points, "pose": log.pose, "wrench": log.wrench,
-                "diagnostics": log.diagnostics}
+    log = _Logger(rec, entity_prefix, frame_ns, force_scale, pose_scale, pose_offset, tool_radius, recorded.get("instruments"))
+    handlers = {"mesh": log.mesh, "points": log.points, "diagnostics": log.diagnostics}
+    per_instrument = {"pose": log.pose, "wrench": log.wrench, "jaw": log.jaw}
     meter = _Progress(total, progress)
     done = 0
     for topic, _, t_ns, data in read_messages(mcap_path, topics=wanted):
-        handlers[roles[topic]](t_ns, data)
+        role = roles[topic]
+        if role in per_instrument:
+            per_instrument[role](t_ns, data, _instrument(topic))
+        else:
+            handlers[role](t_ns, data)
         done += 1
         if done % 256 == 0:
             meter.tick(done)
@@ -252,11 +297,20 @@ def _node_parameters(path) -> dict:
     """The node parameters a session stored (metadata record "gfem", values as Python literals)."""
     raw = read_metadata(path).get(SESSION_METADATA, {})
     out = {}
-    for key in ("pose_scale", "pose_offset"):
+
+    def value(key):
         try:
-            out[key] = ast.literal_eval(raw[key])
+            return ast.literal_eval(raw[key])
         except (KeyError, ValueError, SyntaxError):
-            pass
+            return None
+
+    for key in ("pose_scale", "pose_offset"):
+        if value(key) is not None:
+            out[key] = value(key)
+    names = value("instruments") or (["tool"] if "tool_radius" in raw else [])
+    # Each instrument's size, so its sphere and jaws are drawn to scale (the node's <name>_* parameters).
+    out["instruments"] = {n: {k: value(f"{n}_{k}") for k in ("radius", "jaw_length") if value(f"{n}_{k}") is not None}
+                          for n in names}
     return out
 
 

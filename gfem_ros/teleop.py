@@ -11,6 +11,11 @@ The motions (gfem_sim/motions.py) are written relative to a contact point on the
   cut      slide along x across the surface and, half way, publish the traced line on `cut_line`
   tear     press 2 * `depth` in and pull sideways fast (4 * amplitude / period): a shear that tears
            a fracturing scene
+  two_arm  two instruments, named by `arms` (default grasper, blade): the first, a grasper
+           pointing down, closes its jaws on the surface and retracts the fold (pose and
+           `<arm>/jaw/measured_js`); the second, a blade, cuts beside it and then publishes the
+           traced line on `cut_line` (gfem_sim/motions.py: two_arm). For a node started with
+           instruments:=[grasper, blade], grasper_shape:=grasper, blade_shape:=blade.
 """
 
 from __future__ import annotations
@@ -20,13 +25,14 @@ import threading
 import time
 
 from geometry_msgs.msg import PolygonStamped, PoseStamped, WrenchStamped
+from sensor_msgs.msg import JointState
 import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from gfem_sim.motions import MOTIONS, cut_polyline, position
+from gfem_sim.motions import cut_polyline, MOTIONS, position, two_arm, two_arm_cut_polyline, TWO_ARM_MOTIONS
 from gfem_ros.rate import FixedRate
 import msg_adapters as adapt
 
@@ -35,18 +41,26 @@ class TeleopNode(Node):
         super().__init__(name, **kwargs)
         defaults = {"motion": "palpate", "rate_hz": 1000.0, "contact": [0.0, 0.0, 0.0], "tool_radius": 0.005,
                     "depth": 0.003, "amplitude": 0.02, "period": 2.0, "duration": 0.0, "frame_id": "world",
-                    "reliable": False, "summary": False}
+                    "reliable": False, "summary": False, "arms": ["grasper", "blade"], "jaw_length": 0.02}
         for k, v in defaults.items():
             self.declare_parameter(k, v)
         self.p = {k: self.get_parameter(k).value for k in defaults}
-        if self.p["motion"] not in MOTIONS:
-            raise ValueError(f"parameter motion is {self.p['motion']!r}; allowed: {', '.join(MOTIONS)}")
+        if self.p["motion"] not in MOTIONS + TWO_ARM_MOTIONS:
+            raise ValueError(f"parameter motion is {self.p['motion']!r}; allowed: {', '.join(MOTIONS + TWO_ARM_MOTIONS)}")
+        self.two_arm = self.p["motion"] in TWO_ARM_MOTIONS
+        arms = list(self.p["arms"]) if self.two_arm else ["tool"]
+        if self.two_arm and (len(arms) != 2 or len(set(arms)) != 2):
+            raise ValueError(f"parameter arms is {arms}; two_arm needs two different instrument names (grasper, blade)")
+        self.arms = arms
         reliability = ReliabilityPolicy.RELIABLE if self.p["reliable"] else ReliabilityPolicy.BEST_EFFORT
         qos = QoSProfile(depth=1, reliability=reliability, history=HistoryPolicy.KEEP_LAST)
-        self.pose_pub = self.create_publisher(PoseStamped, "tool/measured_cp", qos)
+        self.pose_pubs = {arm: self.create_publisher(PoseStamped, f"{arm}/measured_cp", qos) for arm in arms}
+        self.pose_pub = self.pose_pubs[arms[0]]
+        self.jaw_pub = self.create_publisher(JointState, f"{arms[0]}/jaw/measured_js", qos) if self.two_arm else None
         self.cut_pub = self.create_publisher(PolygonStamped, "cut_line", 10)
-        # Like a device driver it also takes the force command back, and measures what it gets.
-        self.create_subscription(WrenchStamped, "tool/contact_wrench", self._on_wrench, 10)
+        # Like a device driver it also takes the force commands back, and measures what it gets.
+        for arm in arms:
+            self.create_subscription(WrenchStamped, f"{arm}/contact_wrench", self._on_wrench, 10)
         self.wrench_arrivals = []
         self.wrench_ages_ms = []
         self.max_force = 0.0
@@ -94,7 +108,7 @@ class TeleopNode(Node):
         # A scripted motion starts once someone listens (discovery takes up to a few seconds), so
         # the simulation sees all of it; a real device would just stream.
         waited = time.monotonic()
-        while self.pose_pub.get_subscription_count() == 0 and time.monotonic() - waited < 10.0:
+        while not all(pub.get_subscription_count() for pub in self.pose_pubs.values()) and time.monotonic() - waited < 10.0:
             if self._stop.wait(0.01):
                 return
         rate = FixedRate(p["rate_hz"])
@@ -106,6 +120,9 @@ class TeleopNode(Node):
             t = 1e-9 * (now.nanoseconds - t0)
             if p["duration"] > 0 and t > p["duration"]:
                 break
+            if self.two_arm:
+                self._two_arm(t, now)
+                continue
             self.pose_pub.publish(adapt.pose_stamped_msg(position(p["motion"], t, **args), q, now.to_msg(), p["frame_id"]))
             self.published += 1
             if p["motion"] == "cut" and not self.cut_sent and t >= 0.5 * p["period"]:
@@ -113,6 +130,21 @@ class TeleopNode(Node):
                 self.cut_pub.publish(adapt.polygon_stamped_msg(line, now.to_msg(), p["frame_id"]))
                 self.cut_sent = True
         self.done.set()
+
+    def _two_arm(self, t: float, now) -> None:
+        p = self.p
+        arms = two_arm(t, contact=p["contact"], jaw_length=p["jaw_length"], depth=p["depth"], amplitude=p["amplitude"],
+                       period=p["period"])
+        grasper, blade = self.arms
+        position_, orientation, jaw = arms["grasper"]
+        stamp = now.to_msg()
+        self.pose_pubs[grasper].publish(adapt.pose_stamped_msg(position_, orientation, stamp, p["frame_id"]))
+        self.jaw_pub.publish(adapt.jaw_state_msg(jaw, stamp, f"{grasper}_jaw"))
+        self.pose_pubs[blade].publish(adapt.pose_stamped_msg(*arms["blade"], stamp, p["frame_id"]))
+        self.published += 1
+        if not self.cut_sent and t >= 2.0 * p["period"]:  # the blade has gone along the line
+            self.cut_pub.publish(adapt.polygon_stamped_msg(two_arm_cut_polyline(p["contact"], p["amplitude"]), stamp, p["frame_id"]))
+            self.cut_sent = True
 
 
 def main(args=None):

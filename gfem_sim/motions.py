@@ -53,3 +53,42 @@ def cut_polyline(t: float, contact=(0.0, 0.0, 0.0), amplitude: float = 0.02, per
     c = np.asarray(contact, float)
     x = np.linspace(-amplitude, -amplitude + 2.0 * amplitude * _ramp(t, period), points)
     return np.stack([c[0] + x, np.full(points, c[1]), np.full(points, c[2] + 0.001)], axis=1)
+
+
+# -- two arms: grasp and retract with one, cut with the other ---------------------------------
+TWO_ARM_MOTIONS = ("two_arm",)
+POINT_DOWN = np.array([0.0, np.sqrt(0.5), 0.0, np.sqrt(0.5)])
+"""A grasper pointing down (its x axis along -z), its jaws opening along world x."""
+BLADE_ALONG_Y = np.array([0.0, 0.0, np.sqrt(0.5), np.sqrt(0.5)])
+"""A blade's edge (its x axis) along world y, the direction it cuts in."""
+
+
+def two_arm(t: float, contact=(0.0, 0.0, 0.0), jaw_length: float = 0.02, open_jaw: float = 0.8, closed_jaw: float = 0.2,
+            depth: float = 0.002, retract: float = 0.005, amplitude: float = 0.02, period: float = 2.0) -> dict:
+    """Both arms at time t [s]: {"grasper": (position, quaternion, jaw angle), "blade": (position,
+    quaternion)}. The grasper, pointing down with its jaws open, sets their tips `depth` into
+    the surface 5 mm to the -x side of `contact` (first quarter period), closes them on the
+    tissue between (second quarter), then lifts and pulls it `retract` up and towards -x (second
+    half): a retraction. The blade, a period later, its edge `depth` in at +5 mm in x, slides
+    from -amplitude/2 to +amplitude/2 along y beside the held fold over one period (the cut is
+    `two_arm_cut_polyline`), then lifts clear."""
+    c = np.asarray(contact, float)
+    reach = jaw_length * np.cos(0.5 * open_jaw)  # hinge to tips, along the instrument's axis
+    close = _ramp(t - 0.25 * period, 0.25 * period)
+    pull = _ramp(t - 0.5 * period, 0.5 * period)
+    press = _ramp(t, 0.25 * period)
+    hinge = c + np.array([-0.005 - retract * pull, 0.0, reach + 0.005 - (0.005 + depth) * press + retract * pull])
+    jaw = open_jaw + (closed_jaw - open_jaw) * close
+    s = _ramp(t - period, period)
+    lift = _ramp(t - 2.0 * period, 0.25 * period)
+    blade = c + np.array([0.005, -0.5 * amplitude + amplitude * s, 0.005 - (0.005 + depth) * _ramp(t - 0.5 * period, 0.5 * period)
+                          + 0.01 * lift])
+    return {"grasper": (hinge, POINT_DOWN, float(jaw)), "blade": (blade, BLADE_ALONG_Y)}
+
+
+def two_arm_cut_polyline(contact=(0.0, 0.0, 0.0), amplitude: float = 0.02, points: int = 8) -> np.ndarray:
+    """The line the blade of `two_arm` traces on the surface (slightly above it, so the swept cut
+    surface starts outside the body); sent when the blade has gone along it."""
+    c = np.asarray(contact, float)
+    y = np.linspace(-0.5 * amplitude, 0.5 * amplitude, points)
+    return np.stack([np.full(points, c[0] + 0.005), c[1] + y, np.full(points, c[2] + 0.001)], axis=1)

@@ -2,15 +2,17 @@
 
 This is what the ROS node (and replay) drives; it knows nothing of ROS. Data flows one way:
 
-    set_tool_pose / cut / pin / release / set_tool_mode / request_reset / set_time_step /
-    set_stiffness_every / request_export  ->  step()  ->  local_model (haptic loop), surface(),
-    StepReport, export()
+    set_tool_pose / set_jaw (per instrument) / cut / pin / release / set_tool_mode / request_reset /
+    set_time_step / set_stiffness_every / request_export  ->  step()  ->  local_models (one per
+    instrument, for its haptic loop), surface(), StepReport, export()
 
 Each step: the queued requests (gfem_sim.commands) are applied in the order they came, so a
 replay that queues the recorded ones in their recorded order gets the same state: cuts damage
 the edges the swept surface crosses, anchor and mode requests change the attachments, a reset
-returns to rest, an export writes the state as it is then. Then the tool is placed at its latest
-pose (backward Euler: the end-of-step pose), in brush mode it grabs what it touches
+returns to rest, an export writes the state as it is then. Then every instrument's tools are
+placed at its latest pose and jaw angle (backward Euler: the end-of-step pose; gfem_sim/
+instruments.py), all in one control, so one step gives every wrench; in brush mode the first
+instrument grabs what it touches
 (attachments.py), the solver advances the state by dt, and the local contact model for the
 haptic loop is refreshed. The visual surface is rebuilt only when the damage changed (its
 topology), and evaluated every frame.
@@ -39,7 +41,7 @@ from gfem_sim.host_copy import HostCopies
 from gfem_sim.indentation import indentation_tool
 from gfem_sim.linalg import sparse as linalg
 from gfem_sim.solvers.multigrid import SolverGalerkinMG
-from gfem_sim.state import State
+from gfem_sim.state import MAX_TOOLS, State
 from gfem_sim.export import export_surface, export_tet_mesh
 from gfem_sim.visual import build_visual_surface
 
@@ -187,6 +189,12 @@ class Simulation:
             if inst.name in self.instruments:
                 raise GfemError(f"instrument {inst.name!r} is listed twice; instrument names must be unique")
             self.instruments[inst.name] = inst
+        if not self.instruments:
+            raise GfemError("a simulation needs at least one instrument")
+        tool_count = sum(2 if inst.grasper else 1 for inst in self.instruments.values())
+        if tool_count > MAX_TOOLS:
+            raise GfemError(f"instruments {', '.join(self.instruments)} are {tool_count} rigid tools (a grasper is two); "
+                            f"a step holds at most {MAX_TOOLS}")
         self.first = instruments[0].name
         self._tools = {name: inst.tools(inst.position, inst.orientation) for name, inst in self.instruments.items()}
         """name -> the instrument's tools as last stepped (the start of the next step: friction)."""

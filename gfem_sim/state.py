@@ -62,7 +62,8 @@ class State:
         return self.plastic.alpha.numpy() if self.plastic is not None else np.zeros(self._tet_count)
 
 
-MAX_TOOLS = 4
+MAX_TOOLS = 8
+"""Tools a step can hold (a grasper is two): the kernels loop over the ones set only."""
 
 
 class Control:

@@ -57,7 +57,7 @@ def test_two_instruments_have_their_own_topics_and_the_session_replays_exactly(r
     closing: each instrument's wrench comes on its own topic, in its own frame, and they are
     different forces (the probe's pushes up). A jaw angle beyond the grasper's maximum is refused
     and counted. The recorded session (both poses, the jaw, both wrenches as step records)
-    replays to exactly the recorded wrenches and surface."""
+    replays to exactly the recorded wrenches and surface, and `gfem view` draws both."""
     from gfem_ros.recording.session import replay
 
     path = tmp_path / "two.mcap"
@@ -104,6 +104,17 @@ def test_two_instruments_have_their_own_topics_and_the_session_replays_exactly(r
     assert result["wrench_max_deviation_n"] == 0.0 and result["surface_max_deviation_m"] == 0.0, result
     assert result["topology_reproduced"], result
 
+    # gfem view draws both: each instrument's frame, tip and wrench arrow, the grasper's jaws.
+    from gfem_app.view import to_rerun
+    from test_viewer import read_rrd
+
+    to_rerun(path, rrd_path=tmp_path / "two.rrd", progress=False)
+    data = read_rrd(tmp_path / "two.rrd")
+    for entity in ("/world/probe", "/world/probe/tip", "/world/probe/wrench", "/world/grasper", "/world/grasper/tip",
+                   "/world/grasper/wrench", "/world/grasper/jaws", "/plots/probe/wrench/force_norm", "/plots/grasper/wrench/fz"):
+        assert entity in data, (entity, sorted(data))
+    assert "/world/tool" not in data
+
 
 @pytest.mark.parametrize("params, message", [
     (dict(instruments=["left", "left"]), "each name once"),
@@ -129,3 +140,51 @@ def test_another_instruments_shape_is_checked(ros):
     with pytest.raises(GfemError, match="hook_shape is 'hook'; allowed: sphere, capsule, blade, grasper"):
         GfemNode(parameter_overrides=[Parameter("resolution", value="1000"), Parameter("instruments", value=["hook"]),
                                       Parameter("hook_shape", value="hook")])
+
+
+def test_teleop_two_arm_motion_drives_a_grasper_and_a_blade(ros):
+    """gfem_teleop's two_arm motion against a node with a grasper and a blade: both arms' poses
+    and the grasper's jaw are accepted, each arm gets wrenches back on its own topic, and the
+    blade's cut line arrives once it has gone along it."""
+    from rclpy.parameter import Parameter
+
+    from gfem_ros.teleop import TeleopNode
+
+    node, spinner = start_node(ros, instruments=["grasper", "blade"], grasper_shape="grasper", grasper_radius=0.002,
+                               grasper_friction=0.8, blade_shape="blade", blade_radius=0.0005, marker_hz=0.0)
+    teleop = TeleopNode(parameter_overrides=[Parameter("motion", value="two_arm"), Parameter("period", value=0.5),
+                                             Parameter("duration", value=1.2), Parameter("rate_hz", value=500.0)])
+    teleop_spin = Spinner(teleop)
+    try:
+        teleop.start()
+        wait_for(teleop.done.is_set, 60, "the motion")
+        wait_for(lambda: node.stats["cuts_received"] == 1, 20, "the cut line")
+        d = node.diagnostics()
+        assert d["poses_rejected"] == 0 and d["jaws_rejected"] == 0 and d["jaws_received"] > 100, d
+        assert teleop.cut_sent and teleop.published > 100
+        assert len(teleop.wrench_arrivals) > 100
+        assert node.sim._jaws["grasper"] == pytest.approx(0.2)  # closed by the end
+    finally:
+        teleop.stop()
+        teleop_spin.shutdown()
+        teleop.destroy_node()
+        spinner.shutdown()
+        node.destroy_node()
+
+
+def test_two_arm_motion_is_smooth_and_closes_then_retracts():
+    from gfem_sim import motions
+
+    t = np.linspace(0.0, 5.0, 5001)
+    arms = [motions.two_arm(s) for s in t]
+    g = np.array([a["grasper"][0] for a in arms])
+    b = np.array([a["blade"][0] for a in arms])
+    jaw = np.array([a["grasper"][2] for a in arms])
+    for x in (g, b, jaw[:, None]):
+        v = np.diff(x, axis=0) / 1e-3
+        assert np.all(np.isfinite(x)) and np.abs(np.diff(v, axis=0)).max() < 1.0  # no velocity jumps
+    assert jaw[0] == 0.8 and jaw[-1] == pytest.approx(0.2) and np.all(np.diff(jaw) <= 0.0)
+    tips = g[:, 2] - 0.02 * np.cos(0.5 * jaw)  # the jaw tips' height: 2 mm in when the jaws start closing
+    assert tips[0] == pytest.approx(0.005) and tips[500] == pytest.approx(-0.002)
+    assert g[-1, 2] - g[500, 2] == pytest.approx(0.005, abs=1e-3) and g[-1, 0] == pytest.approx(-0.01)
+    assert b[:, 2].min() == pytest.approx(-0.002) and b[-1, 2] > 0.0

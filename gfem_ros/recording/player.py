@@ -23,6 +23,8 @@ from gfem_ros.recording.reader import read_messages, summary
 log = logging.getLogger("gfem")
 
 INPUT_TOPICS = ("tool/measured_cp", "cut_line")
+# Every instrument's inputs (gfem_ros/instruments.py): <name>/measured_cp, <name>/jaw/measured_js.
+INPUT_SUFFIXES = ("/measured_cp", "/jaw/measured_js")
 
 
 def message_class(type_name: str):
@@ -32,7 +34,9 @@ def message_class(type_name: str):
 
 
 def _is_input(topic: str) -> bool:
-    return any(topic == t or topic.endswith("/" + t) for t in INPUT_TOPICS)
+    if topic.startswith("/gfem/step/"):
+        return False  # the step records are the replay's, not a device's
+    return any(topic == t or topic.endswith("/" + t) for t in INPUT_TOPICS) or topic.endswith(INPUT_SUFFIXES)
 
 
 def play(path, rate: float = 1.0, topics=None, progress: bool = True, restamp: bool = False) -> dict:
@@ -48,7 +52,7 @@ def play(path, rate: float = 1.0, topics=None, progress: bool = True, restamp: b
     publishers, classes, sent = {}, {}, 0
     for topic, meta in info["topics"].items():  # all up front, so discovery happens before playing
         if wanted(topic):
-            reliability = ReliabilityPolicy.BEST_EFFORT if topic.endswith("measured_cp") else ReliabilityPolicy.RELIABLE
+            reliability = ReliabilityPolicy.BEST_EFFORT if topic.endswith(INPUT_SUFFIXES) else ReliabilityPolicy.RELIABLE
             classes[topic] = message_class(meta["type"])
             publishers[topic] = node.create_publisher(classes[topic], topic, QoSProfile(depth=100, reliability=reliability))
     deadline = time.monotonic() + 5.0

@@ -1,0 +1,99 @@
+"""What friction, grasping and a second instrument cost per step: the node's step timed with and
+without them, on the same scene, solver and motion.
+
+    python -m benchmarks.instrument_cost --resolution 5k --out docs/results/instrument_cost_cpu.json
+
+Configurations (block scene, the node's default solver: multigrid, 2 Newton iterations, dt 20 ms,
+a fresh local contact model every step, as the node runs):
+  sphere mu 0        the `drag` motion (5 mm sphere 3 mm in, sliding): the one-tool baseline
+  sphere mu 0.3      the same with friction
+  grasper mu 0       gfem_sim.motions.two_arm's grasper (two capsule jaws pinching the top face,
+                     then retracting it), frictionless jaws: the same contacts without friction
+  grasper mu 0.8     the same, holding the fold by friction
+  grasper + blade    both arms of two_arm: a second instrument in the same step
+Each row: the median step time [ms] (step plus local contact models), the local models' share,
+and the ratio to the baseline measured in the same run (the CPU may be shared: compare ratios).
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+import json
+import time
+
+import numpy as np
+
+import gfem_sim
+from gfem_sim import motions
+from gfem_sim.instruments import Instrument
+from gfem_sim.simulation import device_tool, Simulation
+
+
+def _instruments(scene, config):
+    sphere = device_tool(scene, "sphere", 0.005)
+    jaw = replace(device_tool(scene, "capsule", 0.002), position=np.array([0.0, 0.0, 0.03]))
+    blade = replace(device_tool(scene, "blade", 0.0005), position=np.array([0.0, 0.0, 0.03]))
+    if config.startswith("sphere"):
+        mu = float(config.split()[-1])
+        return [Instrument("tool", "sphere", replace(sphere, friction=mu))]
+    grasper = Instrument("grasper", "grasper", replace(jaw, friction=0.0 if config == "grasper mu 0" else 0.8),
+                         jaw_length=0.02, max_jaw_angle=1.0)
+    if config == "grasper + blade":
+        return [grasper, Instrument("blade", "blade", replace(blade, friction=0.0))]
+    return [grasper]
+
+
+def run(scene, device, config, steps, dt):
+    sim = Simulation(scene, device, instruments=_instruments(scene, config), solver_overrides={"newton_iterations": 2}, dt=dt)
+    step_ms, local_ms = [], []
+    for k in range(steps):
+        t = (k + 1) * dt
+        if config.startswith("sphere"):
+            sim.set_tool_pose(motions.position("drag", t, period=1.0), [0.0, 0.0, 0.0, 1.0])
+        else:
+            arms = motions.two_arm(t, period=0.5)
+            p, q, jaw = arms["grasper"]
+            sim.set_tool_pose(p, q, "grasper")
+            sim.set_jaw(jaw, "grasper")
+            if "blade" in sim.instruments:
+                sim.set_tool_pose(*arms["blade"], "blade")
+        t0 = time.perf_counter()
+        report = sim.step()
+        step_ms.append(1e3 * (time.perf_counter() - t0))
+        local_ms.append(report.local_model_ms)
+    warm = slice(steps // 5, None)  # past the first steps (allocations, first contact)
+    force = max(float(np.linalg.norm(s.force)) for s in report.instruments.values())
+    return {"config": config, "step_ms_median": float(np.median(step_ms[warm])), "local_model_ms_median": float(np.median(local_ms[warm])),
+            "last_force_n": force, "rollbacks": sim.rollbacks}
+
+
+CONFIGS = ("sphere mu 0", "sphere mu 0.3", "grasper mu 0", "grasper mu 0.8", "grasper + blade")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--resolution", default="5k")
+    ap.add_argument("--steps", type=int, default=60)
+    ap.add_argument("--dt", type=float, default=0.02)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--out", default=None, help="write the rows as JSON here")
+    args = ap.parse_args(argv)
+    device = gfem_sim.init(args.device)
+    scene = gfem_sim.load_scene("block", resolution=args.resolution)
+    rows = [run(scene, device, c, args.steps, args.dt) for c in CONFIGS]
+    base = rows[0]["step_ms_median"]
+    for r in rows:
+        r["ratio_to_sphere_mu0"] = r["step_ms_median"] / base
+        print(f"{r['config']:18s} step {r['step_ms_median']:8.1f} ms (local models {r['local_model_ms_median']:6.1f} ms)  "
+              f"x{r['ratio_to_sphere_mu0']:.2f}  |F| {r['last_force_n']:.3f} N  rollbacks {r['rollbacks']}")
+    result = {"device": str(device), "scene": "block", "resolution": args.resolution, "tets": scene.mesh.tet_count,
+              "dt": args.dt, "steps": args.steps, "rows": rows}
+    if args.out:
+        with open(args.out, "w") as fh:
+            json.dump(result, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
