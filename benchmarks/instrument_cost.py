@@ -11,8 +11,11 @@ a fresh local contact model every step, as the node runs):
                      then retracting it), frictionless jaws: the same contacts without friction
   grasper mu 0.8     the same, holding the fold by friction
   grasper + blade    both arms of two_arm: a second instrument in the same step
-Each row: the median step time [ms] (step plus local contact models), the local models' share,
-and the ratio to the baseline measured in the same run (the CPU may be shared: compare ratios).
+Each row: the median step time [ms] (step plus local contact models; wall clock), the local
+models' share (wall clock), the median CPU time of the process per step [ms] (what the step
+costs: on a shared machine the wall time also holds the waits for a core) and the ratios to the
+baseline measured in the same run. The configurations run `--rounds` times, interleaved, and
+each keeps its least disturbed round (the smallest median CPU time).
 """
 
 from __future__ import annotations
@@ -46,7 +49,7 @@ def _instruments(scene, config):
 
 def run(scene, device, config, steps, dt):
     sim = Simulation(scene, device, instruments=_instruments(scene, config), solver_overrides={"newton_iterations": 2}, dt=dt)
-    step_ms, local_ms = [], []
+    step_ms, local_ms, cpu_ms = [], [], []
     for k in range(steps):
         t = (k + 1) * dt
         if config.startswith("sphere"):
@@ -58,14 +61,15 @@ def run(scene, device, config, steps, dt):
             sim.set_jaw(jaw, "grasper")
             if "blade" in sim.instruments:
                 sim.set_tool_pose(*arms["blade"], "blade")
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         report = sim.step()
         step_ms.append(1e3 * (time.perf_counter() - t0))
+        cpu_ms.append(1e3 * (time.process_time() - c0))
         local_ms.append(report.local_model_ms)
     warm = slice(steps // 5, None)  # past the first steps (allocations, first contact)
     force = max(float(np.linalg.norm(s.force)) for s in report.instruments.values())
     return {"config": config, "step_ms_median": float(np.median(step_ms[warm])), "local_model_ms_median": float(np.median(local_ms[warm])),
-            "last_force_n": force, "rollbacks": sim.rollbacks}
+            "step_cpu_ms_median": float(np.median(cpu_ms[warm])), "last_force_n": force, "rollbacks": sim.rollbacks}
 
 
 CONFIGS = ("sphere mu 0", "sphere mu 0.3", "grasper mu 0", "grasper mu 0.8", "grasper + blade")
@@ -77,18 +81,27 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--dt", type=float, default=0.02)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--out", default=None, help="write the rows as JSON here")
     args = ap.parse_args(argv)
     device = gfem_sim.init(args.device)
     scene = gfem_sim.load_scene("block", resolution=args.resolution)
-    rows = [run(scene, device, c, args.steps, args.dt) for c in CONFIGS]
-    base = rows[0]["step_ms_median"]
+    best = {}
+    for _ in range(args.rounds):
+        for c in CONFIGS:
+            r = run(scene, device, c, args.steps, args.dt)
+            if c not in best or r["step_cpu_ms_median"] < best[c]["step_cpu_ms_median"]:
+                best[c] = r
+    rows = [best[c] for c in CONFIGS]
+    base, base_cpu = rows[0]["step_ms_median"], rows[0]["step_cpu_ms_median"]
     for r in rows:
         r["ratio_to_sphere_mu0"] = r["step_ms_median"] / base
-        print(f"{r['config']:18s} step {r['step_ms_median']:8.1f} ms (local models {r['local_model_ms_median']:6.1f} ms)  "
-              f"x{r['ratio_to_sphere_mu0']:.2f}  |F| {r['last_force_n']:.3f} N  rollbacks {r['rollbacks']}")
+        r["cpu_ratio_to_sphere_mu0"] = r["step_cpu_ms_median"] / base_cpu
+        print(f"{r['config']:18s} step {r['step_ms_median']:8.1f} ms wall (local models {r['local_model_ms_median']:6.1f} ms), "
+              f"{r['step_cpu_ms_median']:8.1f} ms CPU  x{r['cpu_ratio_to_sphere_mu0']:.2f}  |F| {r['last_force_n']:.3f} N  "
+              f"rollbacks {r['rollbacks']}")
     result = {"device": str(device), "scene": "block", "resolution": args.resolution, "tets": scene.mesh.tet_count,
-              "dt": args.dt, "steps": args.steps, "rows": rows}
+              "dt": args.dt, "steps": args.steps, "rounds": args.rounds, "rows": rows}
     if args.out:
         with open(args.out, "w") as fh:
             json.dump(result, fh, indent=1)

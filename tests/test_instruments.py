@@ -75,14 +75,15 @@ def grasps():
 
 def test_a_grasped_flap_follows_the_lift_pulls_back_and_springs_back_on_release(grasps):
     """mu 0.8: the nodes between the closed jaws follow the 5 mm lift within 10 % (they stick:
-    the tangential load stays below mu times the squeeze; measured 0.97 of the lift). The
+    the tangential load stays below mu times the squeeze; measured 0.99, 0.96 to 1.0). The
     wrench pulls the grasper back down with the flap's tension: a bar stretched by the lift over
     its free length (40 mm less the 2 mm above the jaws' axes), E A dz / l within 20 % (the
     free length is uncertain by the jaws' contact width, 4 %, and the neo-Hookean flap at 13 %
-    stretch is 8 % softer than the linear bar; measured 0.92), and it is minus the sum of the
+    stretch is 8 % softer than the linear bar; measured 0.87), and it is minus the sum of the
     contact forces (normal and friction) on the nodes, both jaws together (1e-9: only the order
-    of the sums differs). Once the jaws open the flap springs back: no node stays displaced by
-    more than 10 % of the lift (measured 2 %)."""
+    of the sums differs). Once the jaws open the flap springs back: 0.2 s later no node is
+    higher or lower than at rest by 10 % of the lift (measured 1 %); it still sways sideways
+    in its bending mode, which backward Euler at 20 ms damps slowly (measured 9 % of the lift)."""
     sim, out = grasps[0.8]
     assert max(out["newton"]) < NEWTON_CAP
     held = out["held"]
@@ -99,13 +100,15 @@ def test_a_grasped_flap_follows_the_lift_pulls_back_and_springs_back_on_release(
     total = out["tool_forces"].sum(axis=0)
     assert np.allclose(total, force, rtol=0, atol=1e-12)
     assert np.allclose(force, -out["node_force"].sum(axis=0), rtol=0, atol=1e-9 * np.linalg.norm(force))
-    assert np.abs(out["released"] - X).max() < 0.1 * LIFT
+    back = out["released"] - X
+    assert np.abs(back[:, 2]).max() < 0.1 * LIFT, np.abs(back[:, 2]).max() / LIFT
+    assert np.abs(back).max() < 0.2 * LIFT  # it sways a little (its bending mode, lightly damped)
 
 
 def test_without_friction_the_same_grasp_slips(grasps):
     """mu 0: the same jaws, squeeze and lift, but nothing holds the flap along the jaws: the
-    nodes that were between them stay behind (measured 9 % of the lift) and the jaws come away
-    with no pull on them."""
+    nodes that were between them stay behind (measured -11 %: the wedge of the jaws squeezes
+    them down and out) and the jaws come away with no pull on them."""
     sim, out = grasps[0.0]
     assert max(out["newton"]) < NEWTON_CAP
     dz = (out["lifted"] - out["closed"])[out["held"], 2]
@@ -119,7 +122,8 @@ def test_two_instruments_pressing_one_body_each_get_their_own_force():
     instrument's wrench is minus the sum of its own contact forces on the nodes (third law; the
     contact forces of one sphere, evaluated alone, at the same positions), and those nodes'
     contact forces are what the body's inertia and elastic forces balance there (converged
-    Newton: to 1e-6 of the force). The deeper sphere gets the larger force, both push up."""
+    Newton: to 1e-6 of the force; measured 1e-13). The deeper sphere gets the larger force, both
+    push up."""
     device = gfem_sim.init("cpu")
     scene = gfem_sim.load_scene("block", resolution=5000)
     spheres = [Instrument(name, "sphere", device_tool(scene, "sphere", 0.01)) for name in ("left", "right")]
