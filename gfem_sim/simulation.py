@@ -35,10 +35,10 @@ from gfem_sim.fem.attachments import Attachments, checked_sphere, Springs
 from gfem_sim.fem.contact import quaternion_to_matrix, Tool
 from gfem_sim.fem.fracture import apply_cut_edges, find_cut_edges, swept_polyline_triangles
 from gfem_sim.haptics.local_model import LocalContactSolver
-from gfem_sim.instruments import combine_wrenches, Instrument
 from gfem_sim.haptics.rendering import LocalContactModel
 from gfem_sim.host_copy import HostCopies
 from gfem_sim.indentation import indentation_tool
+from gfem_sim.instruments import combine_wrenches, Instrument
 from gfem_sim.linalg import sparse as linalg
 from gfem_sim.solvers.multigrid import SolverGalerkinMG
 from gfem_sim.state import MAX_TOOLS, State
@@ -200,6 +200,9 @@ class Simulation:
         """name -> the instrument's tools as last stepped (the start of the next step: friction)."""
         self.tool = self._tools[self.first][0]
         """The first instrument's (first) tool as last stepped."""
+        self._stepped = {name: (inst.position.copy(), inst.orientation.copy()) for name, inst in self.instruments.items()}
+        """name -> (position, quaternion) the instrument was last stepped at (parked at first)."""
+        self._jaws = {}  # name -> jaw angle [rad] of a grasper (none: open)
         self.cut_direction = np.asarray(cut_direction, float)
         self.cut_depth = float(cut_depth)
         self.stiffness_every = max(1, int(stiffness_every))
@@ -315,12 +318,9 @@ class Simulation:
         """Back to the rest state now, dropping queued requests; the tool parked where it was
         set. Between steps of a session use `request_reset`, which a step report lists."""
         with self._lock:
-            # Each instrument where it was last stepped, jaws as they were (open at first).
-            self._poses = {name: (self._stepped[name][0].copy(), self._stepped[name][1].copy()) if hasattr(self, "_stepped")
-                           else (inst.position.copy(), inst.orientation.copy()) for name, inst in self.instruments.items()}
-            self._jaws = dict(getattr(self, "_jaws", {}))
+            # Each instrument where it was last stepped; the jaws stay as they were set.
+            self._poses = {name: (p.copy(), q.copy()) for name, (p, q) in self._stepped.items()}
             self._requests = []
-        self._stepped = dict(self._poses)
         self._reset_state()
 
     def _reset_state(self) -> None:
