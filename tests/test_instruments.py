@@ -173,6 +173,8 @@ def test_bad_instrument_input_is_refused_naming_it():
             sim.set_jaw(bad, "grasper")
     with pytest.raises(GfemError, match="probe is a sphere: only a grasper has a jaw"):
         sim.set_jaw(0.1, "probe")
+    with pytest.raises(GfemError, match="are 10 rigid tools .a grasper is two.; a step holds at most 8"):
+        Simulation(scene, device, instruments=[replace(grasper, name=f"g{k}") for k in range(5)])
     with pytest.raises(GfemError, match="listed twice"):
         Simulation(scene, device, instruments=[Instrument("a", "sphere", tool), Instrument("a", "sphere", tool)])
     for name in ("", "2nd", "left/arm", "über"):

@@ -188,3 +188,53 @@ def test_two_arm_motion_is_smooth_and_closes_then_retracts():
     assert tips[0] == pytest.approx(0.005) and tips[500] == pytest.approx(-0.002)
     assert g[-1, 2] - g[500, 2] == pytest.approx(0.005, abs=1e-3) and g[-1, 0] == pytest.approx(-0.01)
     assert b[:, 2].min() == pytest.approx(-0.002) and b[-1, 2] > 0.0
+
+
+def test_a_two_instrument_grasp_session_replays_exactly(tmp_path):
+    """The flap grasp of test_instruments (jaws closed on the edge, a 5 mm lift, the jaws
+    opened) with a probe pressing the flap's face, as the node records it (its parameters, the
+    step records of both instruments and the jaw, the surface), without the middleware: the
+    replay rebuilds the same two instruments from the recorded parameters and reproduces every
+    wrench and surface frame bit for bit."""
+    import gfem_sim
+    from gfem_ros import parameters
+    from gfem_ros.recording.session import replay, SessionRecorder
+    from gfem_ros.topics import MESH_QOS
+    from rclpy.qos import QoSProfile
+    from test_instruments import CLOSED, HINGE, L, LIFT, OPEN, R, SIDEWAYS
+
+    params = {spec.name: spec.default for spec in parameters.SPECS}
+    params.update(scene="flap", resolution="3000", rate_hz=50.0, instruments=["grasper", "probe"])
+    for name in ("grasper", "probe"):
+        params.update({spec.name: spec.default for spec in parameters.instrument_specs(name)})
+    params.update(grasper_shape="grasper", grasper_radius=R, grasper_friction=0.8, grasper_jaw_length=L, grasper_max_jaw_angle=0.6,
+                  probe_radius=0.003)
+    sim = parameters.simulation(params, gfem_sim.init("cpu"))
+    path = tmp_path / "grasp.mcap"
+    recorder = SessionRecorder(path, params)
+    recorder.add_topic("/surface_mesh", "shape_msgs/msg/Mesh", MESH_QOS)
+    recorder.add_topic("/surface_points", "sensor_msgs/msg/PointCloud2", QoSProfile(depth=2))
+    probe = np.array([0.0, 0.0015 + 0.003 - 0.0005, -0.02])  # 0.5 mm into the flap's face
+    schedule = [(HINGE, OPEN + (CLOSED - OPEN) * (k + 1) / 6) for k in range(6)]
+    schedule += [(HINGE + np.array([0.0, 0.0, LIFT * min(1.0, (k + 1) / 8)]), CLOSED) for k in range(10)]
+    schedule += [(HINGE + np.array([0.0, 0.0, LIFT]), OPEN) for k in range(4)]
+    forces = []
+    for k, (hinge, jaw) in enumerate(schedule):
+        sim.set_tool_pose(hinge, SIDEWAYS, "grasper")
+        sim.set_jaw(jaw, "grasper")
+        sim.set_tool_pose(probe, Q, "probe")
+        report = sim.step()
+        forces.append(report.instruments["grasper"].force)
+        recorder.write_step(sim, report)
+        vertices, triangles = sim.surface()
+        if report.topology_changed or k == 0:
+            recorder.write("/surface_mesh", adapt.mesh_cdr(vertices, triangles))
+        recorder.write("/surface_points", adapt.pointcloud2_cdr(vertices, report.time, "world"))
+    recorder.close()
+    assert min(f[2] for f in forces[6:16]) < -0.005  # the grasp pulled on the grasper (the flap's tension)
+    assert np.linalg.norm(report.instruments["probe"].force) > 0.0
+
+    result = replay(path, progress=False)
+    assert result["steps"] == len(schedule), result
+    assert result["wrench_max_deviation_n"] == 0.0 and result["surface_max_deviation_m"] == 0.0, result
+    assert result["surface_frames"] == len(schedule) and result["topology_reproduced"], result
