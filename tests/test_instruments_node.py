@@ -160,9 +160,12 @@ def test_teleop_two_arm_motion_drives_a_grasper_and_a_blade(ros):
         wait_for(teleop.done.is_set, 60, "the motion")
         wait_for(lambda: node.stats["cuts_received"] == 1, 20, "the cut line")
         d = node.diagnostics()
-        assert d["poses_rejected"] == 0 and d["jaws_rejected"] == 0 and d["jaws_received"] > 100, d
+        # Best effort, depth 1: a busy executor takes the latest of each arm's messages, not all
+        # 600 (a shared 2-core machine: ~100 measured); none may be refused.
+        assert d["poses_rejected"] == 0 and d["jaws_rejected"] == 0 and d["jaws_received"] > 10, d
+        assert d["poses_received"] > 20, d
         assert teleop.cut_sent and teleop.published > 100
-        assert len(teleop.wrench_arrivals) > 100
+        assert len(teleop.wrench_arrivals) > 20
         assert node.sim._jaws["grasper"] == pytest.approx(0.2)  # closed by the end
     finally:
         teleop.stop()
