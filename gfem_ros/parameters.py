@@ -146,6 +146,9 @@ def check_instrument_names(names) -> str | None:
             check_instrument_name(n)
         except GfemError as e:
             return f"instruments: {e}"
+        clash = [s.name for s in instrument_specs(n) if s.name in BY_NAME and n != "tool"]
+        if clash:  # e.g. "pose": its pose_frame would be the node's own
+            return f"instruments: instrument name {n!r} would give it the node's own parameter {clash[0]}; choose another name"
     return None
 
 

@@ -120,6 +120,7 @@ def test_two_instruments_have_their_own_topics_and_the_session_replays_exactly(r
     (dict(instruments=["left", "left"]), "each name once"),
     (dict(instruments=["left", "2nd"]), "instrument name '2nd'"),
     (dict(instruments=[""]), "instrument name ''"),
+    (dict(instruments=["tool", "pose"]), "instrument name 'pose' would give it the node's own parameter pose_frame"),
 ])
 def test_bad_instrument_parameters_are_refused_naming_them(ros, params, message):
     from rclpy.parameter import Parameter
