@@ -182,3 +182,33 @@ def test_bad_instrument_input_is_refused_naming_it():
             Instrument(name, "sphere", tool)
     with pytest.raises(GfemError, match="shape is 'hook'"):
         Instrument("a", "hook", tool)
+
+
+def test_grasper_jaws_are_posed_from_the_hinge_and_the_angle(rng):
+    """The jaws of a grasper turned and moved: each jaw's capsule runs from the hinge to
+    hinge + R L (cos(theta/2), 0, +-sin(theta/2)) (its end points from its pose and half
+    length), and an instrument's torque about its origin is its tools' torques plus their
+    forces' moments (against the direct sum over contact points)."""
+    from gfem_sim.fem.contact import quaternion_to_matrix, Tool
+    from gfem_sim.instruments import combine_wrenches, quaternion_multiply
+
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    a, b = rng.normal(size=4), rng.normal(size=4)
+    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+    assert np.allclose(quaternion_to_matrix(quaternion_multiply(a, b)), quaternion_to_matrix(a) @ quaternion_to_matrix(b))
+    hinge, theta, length = np.array([0.01, -0.02, 0.03]), 0.7, 0.02
+    g = Instrument("g", "grasper", Tool("capsule", 0.002, 0.01), jaw_length=length, max_jaw_angle=1.0)
+    jaws = g.tools(hinge, q, g.check_jaw(theta))
+    R = quaternion_to_matrix(q)
+    for jaw, s in zip(jaws, (1.0, -1.0)):
+        axis = jaw.rotation[:, 0]
+        assert jaw.shape == "capsule" and jaw.half_length == 0.5 * length
+        assert np.allclose(jaw.position - jaw.half_length * axis, hinge, atol=1e-15)
+        tip = hinge + R @ (length * np.array([np.cos(0.5 * theta), 0.0, s * np.sin(0.5 * theta)]))
+        assert np.allclose(jaw.position + jaw.half_length * axis, tip, atol=1e-15)
+    assert np.allclose(g.tools(hinge, q)[0].rotation, g.tools(hinge, q, 1.0)[0].rotation)  # no jaw: fully open
+    f, points = rng.normal(size=(2, 3)), rng.normal(size=(2, 3))
+    torque_k = np.cross(points - np.array([t.position for t in jaws]), f)  # each about its tool's origin
+    force, torque = combine_wrenches(f, torque_k, jaws, hinge)
+    assert np.allclose(force, f.sum(axis=0)) and np.allclose(torque, np.cross(points - hinge, f).sum(axis=0))
