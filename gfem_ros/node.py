@@ -536,8 +536,8 @@ def usage() -> str:
              "The gfem simulation as a ROS 2 node (README: ROS 2 node). Parameters (default):"]
     for spec in parameters.SPECS:
         lines.append(f"  {spec.name} ({spec.default!r}{', read-only' if spec.read_only else ''}): {spec.description}")
-    lines.append("Every other instrument <name> in `instruments` has the tool_* parameters above as <name>_* "
-                 "(same defaults, <name>_frame defaults to <name>).")
+    lines.append("Every other instrument <name> in `instruments` has tool_frame .. tool_max_jaw_angle above as "
+                 "<name>_frame .. <name>_max_jaw_angle (same defaults; <name>_frame defaults to <name>).")
     return "\n".join(lines)
 
 
