@@ -11,6 +11,7 @@
 #   e   the default (preset accurate): cuda tests, one-step and trajectory rows at 35k
 #   f   160k rows and `gfem bench interactive` at 35k
 #   g   e and f's essentials in one call (about 8 min)
+#   h   g without the interactive step, shorter (about 5 min)
 set -u
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-out}
@@ -92,5 +93,15 @@ case "$PART" in
       --markdown "$OUT/tradeoff_hanging_sphere_160k_gpu.md" 2>&1 | quiet | tail -n 9
     timeout 100 python3 -m gfem_app.bench interactive --scenarios palpate,tear --resolution 35k --device cuda \
       --out "$OUT/interactive_35k_gpu.json" --markdown "$OUT/interactive_35k_gpu.md" --png "$OUT/interactive_35k_gpu.png" 2>&1 | quiet | tail -n 8
+    ;;
+  h)  # the last few minutes (<= 5.5 min): the default on cuda, checked, at 35k and 160k against PCG and VBD
+    GFEM_TEST_DEVICE=cuda timeout 70 python3 -m pytest -q -p no:cacheprovider tests/test_device_solve.py 2>&1 \
+      | quiet | tail -n 20 | tee "$OUT/pytest_cuda.txt"
+    timeout 100 python3 -m gfem_app.bench onestep --scenes hanging_sphere,block --resolution 35k \
+      --configs mg,mg_accurate,pcg50 --steps 8 --reference mg_pcg_converged \
+      --device cuda --out "$OUT/onestep_35k_gpu.json" --markdown "$OUT/onestep_35k_gpu.md" 2>&1 | quiet | tail -n 10
+    timeout 150 python3 -m gfem_app.bench tradeoff --scene hanging_sphere --resolution 160k --steps 12 --reference mg_pcg_converged \
+      --configs mg,mg_accurate,pcg50,pcg200$VBD --device cuda --out "$OUT/tradeoff_hanging_sphere_160k_gpu.json" \
+      --markdown "$OUT/tradeoff_hanging_sphere_160k_gpu.md" 2>&1 | quiet | tail -n 9
     ;;
 esac
