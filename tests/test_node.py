@@ -320,14 +320,19 @@ def test_separate_processes_node_and_teleop(ros_env, tmp_path):
         node.wait(timeout=20)
 
 
+def _node_process(env, tmp_path, *params):
+    """gfem_node in its own process on the test scene (markers off), its output in gfem_node.log."""
+    log = open(tmp_path / "gfem_node.log", "w+")
+    return subprocess.Popen([sys.executable, "-m", "gfem_ros.node", "--ros-args", "--params-file", "config/gfem.yaml",
+                             *sum((["-p", s] for s in (*SCENE, "marker_hz:=0.0", *params)), [])],
+                            env=env, stdout=log, stderr=subprocess.STDOUT, text=True)
+
+
 def test_tool_frame_is_broadcast_on_tf_to_another_process(ros_env, tmp_path):
     """world -> tool on /tf as tf2_msgs/TFMessage, as RViz and Foxglove read it: gfem_node in its
     own process, this process the device and the listener. No wheel has tf2_msgs: the venv's is
     built by tools/build_tf2_msgs.py (make venv), and this is the test that it works."""
-    log = open(tmp_path / "gfem_node.log", "w+")
-    node = subprocess.Popen([sys.executable, "-m", "gfem_ros.node", "--ros-args", "--params-file", "config/gfem.yaml",
-                             *sum((["-p", s] for s in SCENE), []), "-p", "marker_hz:=0.0"],
-                            env=ros_env, stdout=log, stderr=subprocess.STDOUT, text=True)
+    node = _node_process(ros_env, tmp_path)
     try:
         import rclpy
         from geometry_msgs.msg import PoseStamped
@@ -377,10 +382,7 @@ def test_without_tf2_msgs_the_node_records_tf_and_says_so_once(ros_env, tmp_path
     (shadow / "__init__.py").write_text('raise ImportError("hidden by the test")\n')
     env = dict(ros_env, PYTHONPATH=f"{shadow.parent}:{ros_env.get('PYTHONPATH', '')}")
     session = tmp_path / "session.mcap"
-    log = open(tmp_path / "gfem_node.log", "w+")
-    node = subprocess.Popen([sys.executable, "-m", "gfem_ros.node", "--ros-args", "--params-file", "config/gfem.yaml",
-                             *sum((["-p", s] for s in SCENE), []), "-p", "marker_hz:=0.0", "-p", f"record:={session}"],
-                            env=env, stdout=log, stderr=subprocess.STDOUT, text=True)
+    node = _node_process(env, tmp_path, f"record:={session}")
     try:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
