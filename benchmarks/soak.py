@@ -553,13 +553,18 @@ def burst_cuts(device: Device, proc, rng, count: int = 100, seconds: float = 1.0
         d, _ = device.latest_diagnostics()
         return (d.get("cuts_received", 0) - diag0.get("cuts_received", 0)) + (d.get("cuts_rejected", 0) - diag0.get("cuts_rejected", 0)) >= count
 
+    def cut():  # the node applies queued cut lines at its next step, which may be seconds away on a loaded CPU
+        d, _ = device.latest_diagnostics()
+        return d.get("cut_edges", 0) > diag0.get("cut_edges", 0)
+
     all_counted_s = device.wait_for(counted, 10.0)
+    cut_s = device.wait_for(cut, 30.0)
     d1, _ = _fresh_diagnostics(device, time.monotonic())
     received = d1.get("cuts_received", 0) - diag0.get("cuts_received", 0)
     rejected = d1.get("cuts_rejected", 0) - diag0.get("cuts_rejected", 0)
     reset1 = device.reset()  # answers, and leaves an intact body behind
     out = {"cuts": count, "good": good, "bad": bad, "publish_s": round(end - t0, 3), "reset_before": reset0,
-           "wrench_rate_before_hz": round(rate_before, 1), **rec, "all_counted_after_s": all_counted_s,
+           "wrench_rate_before_hz": round(rate_before, 1), **rec, "all_counted_after_s": all_counted_s, "edges_cut_after_s": cut_s,
            "cuts_received": received, "cuts_rejected": rejected, "cuts_lost": count - received - rejected,
            "cut_edges": d1.get("cut_edges", 0) - diag0.get("cut_edges", 0),
            "damaged_edges_after": d1.get("damaged_edges"), "reset_after": reset1,

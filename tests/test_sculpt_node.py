@@ -96,8 +96,16 @@ def test_brush_mode_drags_the_surface_and_the_wrench_pulls_back(ros):
         stream(start + [0.0, 0.0, 0.004], 1.0)
         rise = gfem.sim.positions()[:, 2].max() - top
         assert rise > 0.5 * 0.004, rise  # the surface came up with the tool (0.9 x in the core test)
-        force, _, _, _ = adapt.wrench_from_msg(client.wrenches[-1])
-        assert force[2] < 0.0, force  # the clay pulls the tool back down (tool frame = world here)
+        # The clay pulls the tool back down (tool frame = world here). Held and waited for: where a
+        # step takes longer than the haptic model's stale_time (0.5 s; a loaded CI CPU at the
+        # accurate default), the rendered force fades to zero between steps and ramps back at each.
+        held = start + [0.0, 0.0, 0.004]
+
+        def pulls_back():
+            stream(held, 0.05)
+            return adapt.wrench_from_msg(client.wrenches[-1])[0][2] < 0.0
+
+        wait_for(pulls_back, 20, "a wrench pulling the tool back down")
         assert gfem.diagnostics()["grabbed_nodes"] > 0
         assert gfem.set_parameters([Parameter("tool_mode", value="contact")])[0].successful
         wait_for(lambda: gfem.sim.attachments.grab is None, 20, "the grab released")
