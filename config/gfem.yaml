@@ -38,3 +38,4 @@ gfem:
     brush_reach: 0.0  # read-only; 0: the tool radius
     anchor_stiffness: 100.0  # read-only
     export_dir: exports
+    haptic_renderer: process  # read-only; process | thread | remote (gfem_haptics renders tool/local_model)

@@ -19,6 +19,9 @@ Three threads, data flowing one way through two locks:
   * haptic: at `haptic_rate_hz` renders the force at the latest pose from the local contact model
     (gfem_sim.haptics: clamped, passive) and publishes it in the tool frame, stamped with the
     stamp of the pose it answers, so any subscriber can read the pose-to-wrench latency.
+    With `haptic_renderer: process` (the default) this loop is not a thread but a child process
+    with its own interpreter and ROS context, fed through shared memory (gfem_ros.haptics); with
+    `remote` no renderer runs here. Each step's model is also published on tool/local_model.
 Deadline misses of both loops are counted and reported on /diagnostics, never hidden.
 """
 
@@ -43,6 +46,8 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker
 
 from gfem_ros import parameters, topics
+from gfem_ros.haptics.process import HapticProcess, model_vector
+from gfem_ros.haptics.renderer import renderer_settings
 from gfem_ros.input_checks import check_cut_line, PoseGate
 from gfem_ros.rate import FixedRate
 from gfem_ros.recording.session import SessionRecorder
@@ -115,12 +120,19 @@ class GfemNode(Node):
         self.points_pub = pub(topics.SURFACE_POINTS)
         self.marker_pub = pub(topics.SURFACE_MARKER)
         self.diag_pub = pub(topics.DIAGNOSTICS)
+        self.model_pub = pub(topics.LOCAL_MODEL)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_service(Trigger, "~/save", self._on_save)
         self.sim.set_tool_mode(p["tool_mode"])
         self.recorder = None
         if p["record"]:
             self._start_recording(p["record"], p["record_layout"], p["record_split_s"])
+        self.haptic_process = None
+        if p["haptic_renderer"] == "process":  # the recording gets the wrenches the child published
+            record = (lambda data, ns: self._record(self.wrench_pub, data)) if self.recorder is not None else None
+            self.haptic_process = HapticProcess(
+                f"{self.get_name()}_haptics", self.get_namespace(), self.pose_sub.topic_name, self.wrench_pub.topic_name,
+                renderer_settings(p, self.bounds), lambda msg: self._publish(self.wrench_pub, msg), self.get_logger(), record)
         self.create_timer(1.0, self._publish_diagnostics)
         m = self.sim.model
         self.get_logger().info(
@@ -170,7 +182,12 @@ class GfemNode(Node):
     def start(self) -> None:
         """Start the simulation and haptic threads (the executor is the caller's)."""
         self._publish_mesh()
-        for target, name in ((self._simulation_loop, "gfem-simulation"), (self._haptic_loop, "gfem-haptic")):
+        loops = [(self._simulation_loop, "gfem-simulation")]
+        if self.params["haptic_renderer"] == "thread":
+            loops.append((self._haptic_loop, "gfem-haptic"))
+        elif self.haptic_process is not None:
+            self.haptic_process.start()
+        for target, name in loops:
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
             self._threads.append(t)
@@ -180,6 +197,8 @@ class GfemNode(Node):
         for t in self._threads:
             t.join(timeout=10.0)
         self._threads = []
+        if self.haptic_process is not None:
+            self.haptic_process.stop()  # the force fades out; the last wrenches are recorded
 
     def destroy_node(self):
         self.stop()
@@ -315,6 +334,8 @@ class GfemNode(Node):
                     self.haptic.max_force = float(change.value)
             elif change.name in ("pose_frame", "workspace_margin", "max_pose_jump", "max_stamp_lead", "max_stamp_age"):
                 self.gate = self._pose_gate().carry_over(self.gate)
+        if self.haptic_process is not None and self.haptic_process.channel is not None:
+            self.haptic_process.configure(renderer_settings(self.params, self.bounds))
         return SetParametersResult(successful=True)
 
     # -- simulation thread -----------------------------------------------------------------------
@@ -334,7 +355,7 @@ class GfemNode(Node):
     def _simulate(self) -> None:
         next_points = next_marker = time.monotonic()
         while self._sim_rate.wait(self._stop):
-            epoch = (time.monotonic(), self._sim_rate.misses, self._haptic_rate.ticks, self._haptic_rate.misses)
+            epoch = (time.monotonic(), self._sim_rate.misses, *self._haptic_counts())
             self._epoch = self._epoch or epoch
             report = self.sim.step()
             if report.reset:
@@ -344,6 +365,7 @@ class GfemNode(Node):
                     self.haptic.update(_faded(self.sim.local_model))
                 else:
                     self.haptic.update(self.sim.local_model)
+            self._hand_over(report)
             if report.rolled_back:
                 self.stats["rollbacks"] += 1
                 self.stats["unrecovered_steps"] += int(not report.recovered)
@@ -416,6 +438,21 @@ class GfemNode(Node):
         self._publish(self.mesh_pub, adapt.mesh_cdr(vertices, triangles))
         self.stats["meshes_published"] += 1
 
+    def _hand_over(self, report) -> None:
+        """The step's local contact model to the renderer process and on tool/local_model."""
+        vector = model_vector(self.sim.local_model, not report.rolled_back, self.stats["resets"],
+                              1e-9 * self.get_clock().now().nanoseconds, self.bounds)
+        if self.haptic_process is not None:
+            self.haptic_process.write_model(vector)
+        self.model_pub.publish(adapt.local_model_msg(vector))
+
+    def _haptic_counts(self) -> tuple[int, int]:
+        """(ticks, deadline misses) of the haptic loop so far, wherever it runs."""
+        if self.haptic_process is not None:
+            c = self.haptic_process.counts()
+            return c["ticks"], c["misses"]
+        return self._haptic_rate.ticks, self._haptic_rate.misses
+
     # -- haptic thread ---------------------------------------------------------------------------
     def _haptic_loop(self) -> None:
         self._until_shutdown(self._render)
@@ -449,9 +486,11 @@ class GfemNode(Node):
         """The numbers /diagnostics reports, as a dict (also used by the demo's summary)."""
         started, sim_misses, haptic_ticks, haptic_misses = self._epoch or (time.monotonic(), 0, 0, 0)
         elapsed = time.monotonic() - started
-        haptic_ticks = self._haptic_rate.ticks - haptic_ticks if self._epoch else 0
+        ticks_now, misses_now = self._haptic_counts()
+        haptic_ticks = ticks_now - haptic_ticks if self._epoch else 0
         step_ms = np.array(self._step_ms) if self._step_ms else np.zeros(1)
         latency = np.array(self._latency_ms) if self._latency_ms else np.full(1, np.nan)
+        renderer = self.haptic_process.counts() if self.haptic_process is not None else None
         report = self._last_report
         sim = self.sim
         d = {
@@ -463,16 +502,17 @@ class GfemNode(Node):
             "local_model_ms_median": float(np.median(self._local_ms)) if self._local_ms else 0.0,
             "deadline_misses": self._sim_rate.misses - sim_misses,
             "haptic_ticks": haptic_ticks,
-            "haptic_deadline_misses": self._haptic_rate.misses - haptic_misses if self._epoch else 0,
+            "haptic_deadline_misses": misses_now - haptic_misses if self._epoch else 0,
             "haptic_rate_hz": haptic_ticks / elapsed if elapsed > 0 else 0.0,
-            "pose_to_wrench_ms_median": float(np.median(latency)),
-            "pose_to_wrench_ms_p99": float(np.percentile(latency, 99)),
+            "pose_to_wrench_ms_median": renderer["latency_ms_median"] if renderer else float(np.median(latency)),
+            "pose_to_wrench_ms_p99": renderer["latency_ms_p99"] if renderer else float(np.percentile(latency, 99)),
             # |b - A dv| / |b| of the last Newton iteration's linear solve: one multigrid cycle
             # leaves a large fraction of a small b (the first iteration did most of the work).
             "linear_residual": report.residual if report else 0.0,
             "damaged_edges": report.damaged_edges if report else 0,
             "topology_version": sim.topology_version,
-            "haptic_energy_dissipated_j": self.haptic.dissipated,
+            "haptic_energy_dissipated_j": renderer["dissipated_j"] if renderer else self.haptic.dissipated,
+            "haptic_renderer": self.params["haptic_renderer"],
             "tool_mode": sim.tool_mode,
             "anchors": len(sim.attachments.anchors),
             "grabbed_nodes": 0 if sim.attachments.grab is None else int(sim.attachments.grab.nodes.size),
@@ -480,6 +520,9 @@ class GfemNode(Node):
         if sim.model.plasticity is not None:
             d["plastic_strain_max"] = float(sim.state.plastic_strain().max())
         d.update(self.stats)
+        if renderer:
+            d["wrenches_published"] = renderer["wrenches"]  # by the child (and the node's fades: not counted)
+            d["haptic_process_restarts"] = self.haptic_process.restarts
         if self.params["record"]:
             d["recording"] = self.params["record"]
             d["recording_error"] = (self.recorder.error if self.recorder is not None else None) or self._record_error
@@ -503,6 +546,8 @@ class GfemNode(Node):
             status.level, status.message = DiagnosticStatus.OK, "running"
         status.values = [KeyValue(key=k, value=f"{v:.6g}" if isinstance(v, float) else str(v)) for k, v in d.items()]
         msg = DiagnosticArray(status=[status])
+        if self.haptic_process is not None:
+            msg.status.append(self.haptic_process.diagnostic_status())
         msg.header.stamp = self._stamp()
         self._publish(self.diag_pub, msg)
 

@@ -76,6 +76,9 @@ SPECS = [
          (0.0, 0.1), read_only=True),
     Spec("anchor_stiffness", 100.0, "anchor and brush springs: k = this x E x element size [N/m]", (1.0, 1.0e4), read_only=True),
     Spec("export_dir", "exports", "~/save writes the tet mesh (.vtu) and the surface (.obj) into this folder"),
+    Spec("haptic_renderer", "process", "where tool/contact_wrench is rendered: process (a child process with its own "
+         "interpreter and ROS context), thread (a thread of the node), remote (none here: gfem_haptics beside the "
+         "device renders tool/local_model)", read_only=True, choices=("process", "thread", "remote")),
 ]
 BY_NAME = {s.name: s for s in SPECS}
 

@@ -13,10 +13,11 @@ from geometry_msgs.msg import PolygonStamped, PoseStamped, WrenchStamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
 from shape_msgs.msg import Mesh
+from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker
 
-__all__ = ["ANCHOR", "ANCHOR_QOS", "CUT_LINE", "CUT_QOS", "DIAGNOSTICS", "MESH_QOS", "POSE", "POSE_QOS", "SURFACE_MARKER",
-           "SURFACE_MESH", "SURFACE_POINTS", "TF", "TF_QOS", "TF_TYPE", "Topic", "WRENCH"]
+__all__ = ["ANCHOR", "ANCHOR_QOS", "CUT_LINE", "CUT_QOS", "DIAGNOSTICS", "LOCAL_MODEL", "LOCAL_MODEL_QOS", "MESH_QOS",
+           "POSE", "POSE_QOS", "SURFACE_MARKER", "SURFACE_MESH", "SURFACE_POINTS", "TF", "TF_QOS", "TF_TYPE", "Topic", "WRENCH"]
 
 # The device may publish best-effort or reliable: a best-effort reader accepts both; depth 1
 # because only the latest pose matters.
@@ -27,6 +28,9 @@ CUT_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history
 MESH_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # tf2_ros's dynamic broadcaster QoS (reliable, volatile, depth 100), as `ros2 bag` records /tf.
 TF_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# Only the latest local contact model matters (the renderer crosses over to it); reliable so that
+# a best-effort or a reliable renderer may subscribe.
+LOCAL_MODEL_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 # Anchor requests all count (pin, move, release), like cut lines.
 ANCHOR_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 
@@ -45,6 +49,9 @@ POSE = Topic("tool/measured_cp", PoseStamped, POSE_QOS)
 CUT_LINE = Topic("cut_line", PolygonStamped, CUT_QOS)
 ANCHOR = Topic("anchor", Marker, ANCHOR_QOS)
 WRENCH = Topic("tool/contact_wrench", WrenchStamped, 10)
+# Each step's local contact model (msg_adapters.local_model: a documented Float64MultiArray
+# layout), for a renderer on another host (gfem_haptics); not recorded (the steps are).
+LOCAL_MODEL = Topic("tool/local_model", Float64MultiArray, LOCAL_MODEL_QOS, recorded=False)
 SURFACE_MESH = Topic("surface_mesh", Mesh, MESH_QOS)
 SURFACE_POINTS = Topic("surface_points", PointCloud2, 2)
 SURFACE_MARKER = Topic("surface_marker", Marker, 2, recorded=False)

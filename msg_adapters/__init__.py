@@ -18,6 +18,7 @@ from .geometry import (
     wrench_from_msg,
     wrench_stamped_msg,
 )
+from .local_model import local_model_from_msg, local_model_from_vector, local_model_msg, local_model_vector
 from .marker import MarkerTriangles, marker_cdr, marker_msg, marker_triangles_from_cdr, marker_triangles_from_msg
 from .mesh import mesh_cdr, mesh_from_cdr, mesh_from_msg, mesh_msg
 from .pointcloud import pointcloud2_cdr, pointcloud2_msg, pointcloud2_points
@@ -26,6 +27,10 @@ from .tf import tf_message_cdr, tf_message_from_cdr
 __all__ = [
     "AdapterError",
     "MarkerTriangles",
+    "local_model_from_msg",
+    "local_model_from_vector",
+    "local_model_msg",
+    "local_model_vector",
     "marker_cdr",
     "marker_msg",
     "marker_triangles_from_cdr",
