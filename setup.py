@@ -36,6 +36,7 @@ setup(
             "gfem = gfem_app.cli:main",
             "gfem_node = gfem_ros.node:main",
             "gfem_teleop = gfem_ros.teleop:main",
+            "gfem_haptics = gfem_ros.haptics.remote:main",
             # Rerun finds external importers on PATH by these prefixes ("rerun-loader-" before 0.32)
             "rerun-importer-gfem = gfem_app.view:rerun_loader_main",
             "rerun-loader-gfem = gfem_app.view:rerun_loader_main",

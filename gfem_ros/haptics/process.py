@@ -136,8 +136,8 @@ class HapticProcess:
             self._fade(status)
         self.channel.write_status({})  # the next child's counts start from zero (the dead one wrote last)
         if not self._stopping.wait(self.RESTART_DELAY):
-            self.restarts += 1
             self._spawn()
+            self.restarts += 1
 
     def _fade(self, status: dict) -> None:
         """The child's last wrench, fading to zero over the fade time at its rate."""
