@@ -163,8 +163,8 @@ def test_the_node_renders_in_a_separate_process_and_restarts_it_after_a_crash(ro
         norms = np.linalg.norm(after, axis=1)
         assert np.any(norms == 0.0), "the node fades the dead renderer's last wrench to zero"
         first_zero = int(np.argmax(norms == 0.0))
-        fade = norms[max(first_zero - 10, 0):first_zero + 1]
-        assert fade[0] > 0.0 and np.all(np.diff(fade) < 0.0), f"a fade over ticks, not a jump: {fade}"
+        fade = norms[max(first_zero - 5, 0):first_zero]  # the node's fade's last ticks (of 50)
+        assert fade.size == 5 and np.all(np.diff(fade) <= 0.0) and fade[-1] < 0.5 * fade[0], f"a fade over ticks, not a jump: {norms}"
         assert node.haptic_process.last_exit[0] == -signal.SIGKILL
         new = node.haptic_process.pid
         assert new != child

@@ -24,6 +24,7 @@ from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 import numpy as np
 
 from gfem_ros.haptics.shared import STATES, SharedChannel
+from gfem_sim.errors import GfemError
 import msg_adapters as adapt
 
 __all__ = ["HapticProcess", "model_vector"]
@@ -59,12 +60,29 @@ class HapticProcess:
         self._started_at = None
 
     # -- life cycle ------------------------------------------------------------------------------
-    def start(self) -> None:
+    def start(self, timeout: float = 60.0) -> None:
+        """Start the child and wait until it renders (its interpreter imports for a few seconds):
+        once the node is up, poses get wrenches. GfemError if it exits or does not come up."""
         self.channel = SharedChannel.create()
         self.channel.write_settings(self._settings)
         self._spawn()
+        deadline = time.monotonic() + timeout
+        while not self._rendering():
+            code = self.proc.poll()
+            if code is not None or time.monotonic() > deadline:
+                if code is None:
+                    self.proc.kill()
+                self.channel.close()
+                self.channel = None
+                raise GfemError(f"the haptic renderer process did not start ({'exit code %s' % code if code is not None else 'timed out'}); "
+                                "see its messages above, or run the renderer in a thread: -p haptic_renderer:=thread")
+            time.sleep(0.01)
         self._watcher = threading.Thread(target=self._watch, name="gfem-haptic-watch", daemon=True)
         self._watcher.start()
+
+    def _rendering(self) -> bool:
+        status = self.channel.read_status()
+        return status is not None and status["pid"] == self.proc.pid and STATES[int(status["state"])] == "running"
 
     def _spawn(self) -> None:
         env = dict(os.environ)
