@@ -523,6 +523,7 @@ class GfemNode(Node):
         if renderer:
             d["wrenches_published"] = renderer["wrenches"]  # by the child (and the node's fades: not counted)
             d["haptic_process_restarts"] = self.haptic_process.restarts
+            d["haptic_priority"] = renderer["priority"]
         if self.params["record"]:
             d["recording"] = self.params["record"]
             d["recording_error"] = (self.recorder.error if self.recorder is not None else None) or self._record_error

@@ -7,6 +7,7 @@ The motions (gfem_sim/motions.py) are written relative to a contact point on the
 
   hold     hover 5 mm above the surface
   palpate  press `depth` in and out, once per `period` (raised cosine: smooth, no velocity jumps)
+  press    press `depth` in over half a period and hold the tool there (held-pose force jitter)
   drag     press `depth` in over half a period, then slide +-`amplitude` along x
   cut      slide along x across the surface and, half way, publish the traced line on `cut_line`
   tear     press 2 * `depth` in and pull sideways fast (4 * amplitude / period): a shear that tears
@@ -22,12 +23,13 @@ import time
 from geometry_msgs.msg import PolygonStamped, PoseStamped, WrenchStamped
 import numpy as np
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from gfem_sim.motions import MOTIONS, cut_polyline, position
 from gfem_ros.rate import FixedRate
+from gfem_ros.realtime import raise_priority
 import msg_adapters as adapt
 
 class TeleopNode(Node):
@@ -35,7 +37,7 @@ class TeleopNode(Node):
         super().__init__(name, **kwargs)
         defaults = {"motion": "palpate", "rate_hz": 1000.0, "contact": [0.0, 0.0, 0.0], "tool_radius": 0.005,
                     "depth": 0.003, "amplitude": 0.02, "period": 2.0, "duration": 0.0, "frame_id": "world",
-                    "reliable": False, "summary": False}
+                    "reliable": False, "summary": False, "trace": "", "realtime": False}
         for k, v in defaults.items():
             self.declare_parameter(k, v)
         self.p = {k: self.get_parameter(k).value for k in defaults}
@@ -49,6 +51,9 @@ class TeleopNode(Node):
         self.create_subscription(WrenchStamped, "tool/contact_wrench", self._on_wrench, 10)
         self.wrench_arrivals = []
         self.wrench_ages_ms = []
+        self.wrench_stamps = []  # [s] of the poses they answer
+        self.wrench_forces = []
+        self.t0 = None  # [s] the motion's start (device clock)
         self.max_force = 0.0
         self.published = 0
         self.cut_sent = False
@@ -72,6 +77,8 @@ class TeleopNode(Node):
         # pose-to-wrench latency as the device sees it (same clock on one machine).
         self.wrench_ages_ms.append(1e3 * (1e-9 * self.get_clock().now().nanoseconds - stamp))
         self.max_force = max(self.max_force, float(np.linalg.norm(force)))
+        self.wrench_stamps.append(stamp)
+        self.wrench_forces.append(force.tolist())
 
     def summary(self) -> dict:
         """What the device side saw: poses sent, wrench rate and latency, largest force."""
@@ -85,8 +92,11 @@ class TeleopNode(Node):
             "wrench_rate_hz": float((arrivals.size - 1) / span) if span > 0 else 0.0,
             "pose_to_wrench_ms_median": float(np.median(ages)) if ages.size else None,
             "pose_to_wrench_ms_p99": float(np.percentile(ages, 99)) if ages.size else None,
+            "pose_to_wrench_ms_max": float(ages.max()) if ages.size else None,
+            "non_finite_wrenches": int(np.sum(~np.isfinite(np.array(self.wrench_forces, float).reshape(-1, 3)).any(axis=1))),
             "max_force_n": self.max_force,
             "cut_sent": self.cut_sent,
+            "priority": getattr(self, "priority", "normal"),
         }
 
     def _loop(self) -> None:
@@ -99,6 +109,7 @@ class TeleopNode(Node):
                 return
         rate = FixedRate(p["rate_hz"])
         t0 = self.get_clock().now().nanoseconds
+        self.t0 = 1e-9 * t0
         args = dict(contact=p["contact"], tool_radius=p["tool_radius"], depth=p["depth"], amplitude=p["amplitude"], period=p["period"])
         q = np.array([0.0, 0.0, 0.0, 1.0])
         while rate.wait(self._stop):
@@ -120,9 +131,13 @@ def main(args=None):
     node = None
     try:
         node = TeleopNode()
+        # A device driver's loop runs at real-time priority; with realtime:=true so does this one.
+        node.priority = raise_priority(node.p["realtime"])
         node.start()
+        executor = SingleThreadedExecutor()  # one for the run: rclpy.spin_once would add and remove the node each call
+        executor.add_node(node)
         while rclpy.ok() and not node.done.is_set():
-            rclpy.spin_once(node, timeout_sec=0.1)  # parameter services
+            executor.spin_once(timeout_sec=0.1)  # wrenches, parameter services
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -130,6 +145,10 @@ def main(args=None):
             node.stop()
             if node.p["summary"]:
                 print(json.dumps(node.summary()), flush=True)
+            if node.p["trace"]:  # every wrench: arrival [s, monotonic], age [ms], pose stamp [s], force [N]
+                with open(node.p["trace"], "w") as fh:
+                    json.dump({"t0": node.t0, "arrival": node.wrench_arrivals, "age_ms": node.wrench_ages_ms,
+                               "stamp": node.wrench_stamps, "force": node.wrench_forces}, fh)
             node.destroy_node()
         rclpy.try_shutdown()
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-MOTIONS = ("hold", "palpate", "drag", "cut", "tear")
+MOTIONS = ("hold", "palpate", "press", "drag", "cut", "tear")
 
 
 def _raised(t: float, period: float) -> float:
@@ -33,6 +33,8 @@ def position(motion: str, t: float, contact=(0.0, 0.0, 0.0), tool_radius: float 
         return touching + np.array([0.0, 0.0, 0.005])
     if motion == "palpate":
         return touching - np.array([0.0, 0.0, depth * _raised(t, period)])
+    if motion == "press":  # in over half a period, then held still (the haptic bench's held pose)
+        return touching - np.array([0.0, 0.0, depth * _ramp(t, 0.5 * period)])
     if motion == "drag":
         press = depth * _ramp(t, 0.5 * period)
         slide = amplitude * np.sin(2.0 * np.pi * max(t - 0.5 * period, 0.0) / period)

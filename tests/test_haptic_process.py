@@ -144,8 +144,8 @@ def test_the_node_renders_in_a_separate_process_and_restarts_it_after_a_crash(ro
         assert node.params["haptic_renderer"] == "process"
         child = node.haptic_process.pid
         assert child != os.getpid()
-        wait_for(lambda: len(listener.device.wrenches) > 300 and child in listener.renderers and models, 60,
-                 "wrenches, the renderer's diagnostics and the local model")
+        wait_for(lambda: len(listener.device.wrenches) > 300 and child in listener.renderers and models
+                 and listener.forces()[-1][2] > 0.0, 60, "wrenches pushing back, the renderer's diagnostics and the local model")
         publishers = {i.node_name for i in listener.device.node.get_publishers_info_by_topic("/tool/contact_wrench")}
         assert "gfem_haptics" in publishers, publishers
         assert _level(listener.renderers[child]) == 0, listener.renderers[child].message

@@ -59,7 +59,7 @@ def test_a_node_with_a_remote_renderer_is_felt_through_gfem_haptics(ros, ros_env
     listener = Listener(ros, depth=0.002)
     try:
         assert node.haptic_process is None and [t.name for t in node._threads] == ["gfem-simulation"]
-        wait_for(lambda: len(listener.forces()) > 300, 60, "wrenches from gfem_haptics")
+        wait_for(lambda: len(listener.forces()) > 300 and listener.forces()[-1][2] > 0.0, 60, "wrenches from gfem_haptics pushing back")
         publishers = {p.node_name for p in listener.device.node.get_publishers_info_by_topic("/tool/contact_wrench")}
         assert "gfem_haptics" in publishers
         assert node.diagnostics()["haptic_ticks"] == 0, "the node renders nothing itself"

@@ -1,8 +1,10 @@
-"""`gfem bench ...`: step, wrench, fracture, tradeoff (speed against accuracy, with peers), onestep, interactive and stability."""
+"""`gfem bench ...`: step, wrench, fracture, tradeoff (speed against accuracy, with peers), onestep, interactive,
+stability and haptics (a 1 kHz device against the running node)."""
 
 from __future__ import annotations
 
 from gfem_app.bench.common import add_output_arguments, compute_quietly, log, write_outputs
+from gfem_app.bench.haptics import add_parser as add_haptics_parser, main as haptics_main
 from gfem_app.bench.fracture import bench_fracture, fracture_markdown
 from gfem_app.bench.interactive import add_parser as add_interactive_parser, main as interactive_main
 from gfem_app.bench.one_step import add_parser as add_one_step_parser, main as one_step_main
@@ -51,6 +53,7 @@ def add_parser(sub) -> None:
 
     add_one_step_parser(bsub)
     add_interactive_parser(bsub)
+    add_haptics_parser(bsub)
 
 
 
@@ -60,6 +63,8 @@ def main(args) -> int:
         return stability_main(args)
     if args.bench == "interactive":
         return interactive_main(args)
+    if args.bench == "haptics":
+        return haptics_main(args)
     if args.bench == "tradeoff":
         return tradeoff_main(args)
     if args.bench == "onestep":

@@ -13,6 +13,7 @@ and the force fades (gfem_sim.haptics.rendering).
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import signal
 import sys
@@ -22,7 +23,8 @@ import rclpy
 from rclpy.signals import SignalHandlerOptions
 
 from gfem_ros.haptics.renderer import HapticRenderer
-from gfem_ros.haptics.shared import STATES, SharedChannel
+from gfem_ros.haptics.shared import PRIORITIES, STATES, SharedChannel
+from gfem_ros.realtime import raise_priority
 import msg_adapters as adapt
 from msg_adapters.local_model import SIZE
 
@@ -65,6 +67,11 @@ def main(argv=None) -> int:
         settings, settings_seq = got
         log = channel.wrenches.append if settings.get("log_wrenches") else None
         renderer = HapticRenderer(args.name, settings, args.pose, args.wrench, args.namespace, log_wrench=log)
+        renderer.priority = raise_priority(settings.get("haptic_realtime", True))  # after the middleware's threads exist
+        if not renderer.priority.startswith("SCHED_FIFO"):
+            renderer.get_logger().warning(f"haptic renderer at {renderer.priority} priority: on a busy machine its "
+                                          "latency suffers (README: haptic_realtime)")
+        gc.freeze()  # what exists now is never collected: shorter collector pauses in the loop
         seen = {"settings": settings_seq, "model_write": 0, "model": None}
 
         def poll():
@@ -96,6 +103,7 @@ def main(argv=None) -> int:
         def write_status():
             s = renderer.status()
             s["state"] = STATES.index(s["state"])
+            s["priority"] = next((i for i, p in enumerate(PRIORITIES) if renderer.priority.startswith(p)), 0)
             channel.write_status(s)
 
         renderer.write_status = write_status

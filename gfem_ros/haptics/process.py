@@ -23,7 +23,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 import numpy as np
 
-from gfem_ros.haptics.shared import STATES, SharedChannel
+from gfem_ros.haptics.shared import PRIORITIES, STATES, SharedChannel
 from gfem_sim.errors import GfemError
 import msg_adapters as adapt
 
@@ -191,6 +191,7 @@ class HapticProcess:
         d["dissipated_j"] = live["dissipated_j"] if live else 0.0
         d["state"] = STATES[int(live["state"])] if live else "starting"
         d["model_age_s"] = live["model_age_s"] if live else -1.0
+        d["priority"] = PRIORITIES[int(live["priority"])] if live else ""
         return d
 
     def diagnostic_status(self) -> DiagnosticStatus:
@@ -208,7 +209,7 @@ class HapticProcess:
             status.level, status.message = DiagnosticStatus.WARN, "renderer process starting"
         else:
             status.level, status.message = DiagnosticStatus.OK, "rendering in its own process"
-        values = {"pid": self.pid, "alive": alive, "restarts": self.restarts, "state": c["state"],
+        values = {"pid": self.pid, "alive": alive, "restarts": self.restarts, "state": c["state"], "priority": c["priority"],
                   "last_exit_code": self.last_exit[0] if self.last_exit else "",
                   "wrenches_logged_dropped": self.channel.wrenches.dropped if self.channel else 0}
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]

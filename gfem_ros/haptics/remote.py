@@ -10,7 +10,8 @@ the model (by one step, as the simulation already does), never the 1 kHz loop. T
 scheme of local linear models: the rendering is gfem_ros.haptics.renderer's, the same as the
 node's own. Parameters: the node's that concern the renderer (`haptic_rate_hz`, `max_force`,
 `force_scale`, `tool_frame`, `pose_scale`, `pose_offset`, `pose_frame`, `workspace_margin`,
-`max_pose_jump`, `max_stamp_lead`, `max_stamp_age`; same defaults, see gfem_ros.parameters);
+`max_pose_jump`, `max_stamp_lead`, `max_stamp_age`, `haptic_realtime`; same defaults, see
+gfem_ros.parameters);
 the workspace for the pose checks comes with the model. No model for 0.5 s (the simulation
 stopped, or the link): the force fades to zero, and ramps back in with the next model.
 """
@@ -26,6 +27,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from gfem_ros import parameters, topics
 from gfem_ros.haptics.renderer import SETTINGS, HapticRenderer, renderer_settings
+from gfem_ros.realtime import raise_priority
 from gfem_sim import logs
 import msg_adapters as adapt
 
@@ -47,9 +49,12 @@ class RemoteRenderer(HapticRenderer):
             reason = parameters.check(k, v)
             if reason:
                 raise ValueError(f"parameter {reason}")
+        self.declare_parameter("haptic_realtime", True, parameters.descriptor(parameters.BY_NAME["haptic_realtime"]))
+        self.realtime = bool(self.get_parameter("haptic_realtime").value)
         self.configure(renderer_settings(values))
         self.models_rejected = 0
         self.model_sub = self.create_subscription(topics.LOCAL_MODEL.type, topics.LOCAL_MODEL.name, self._on_model, MODEL_QOS)
+        self.fast_subscriptions.append(self.model_sub)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     def _on_model(self, msg) -> None:
@@ -64,6 +69,8 @@ class RemoteRenderer(HapticRenderer):
     def _on_set_parameters(self, changes):
         values = {k: v for k, v in self.settings.items() if k in SETTINGS}
         for change in changes:
+            if change.name not in SETTINGS:
+                continue
             reason = parameters.check(change.name, change.value)
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
@@ -78,6 +85,7 @@ def main(args=None):
     node = None
     try:
         node = RemoteRenderer()
+        node.priority = raise_priority(node.realtime)
         node.get_logger().info(f"rendering {node.wrench_pub.topic_name} at {node.settings['haptic_rate_hz']:g} Hz "
                                f"from {node.model_sub.topic_name} and {node.pose_sub.topic_name}")
         node.run(lambda: True)

@@ -6,8 +6,11 @@ the node's pose checks (gfem_ros.input_checks.PoseGate) and the same topics and 
 latest local contact model someone feeds it (`set_model`: the node's shared memory in the child
 process, the tool/local_model topic in `gfem_haptics`).
 
-One thread does everything, so nothing here waits for a lock: `run` spins the executor until the
-next tick is due and renders. A wrench answers each new pose as soon as it arrives (at most one
+One thread does everything, so nothing here waits for a lock: `run` waits on the renderer's
+subscriptions until the next tick is due and renders. It waits with one rcl wait set of its own
+(`_SubscriptionWait`), not the executor: rclpy's spin_once rebuilds its wait set from every entity
+of the node in Python, ~0.3 ms a call on the 2-core dev machine, a third of the tick; the
+executor still runs every `SERVICE_PERIOD` for the rest (parameter services). A wrench answers each new pose as soon as it arrives (at most one
 per 0.95 periods), and without new poses the tick renders at `haptic_rate_hz` from the latest
 one, so the device's pose-to-wrench latency is the middleware's, not a wait for the next tick.
 A render more than half a period after its tick is a deadline miss (counted; the schedule then
@@ -17,6 +20,7 @@ restarts from now, as gfem_ros.rate.FixedRate does).
 from __future__ import annotations
 
 from collections import deque
+from contextlib import ExitStack
 import os
 import time
 
@@ -24,6 +28,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 import numpy as np
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.serialization import serialize_message
 
@@ -40,12 +45,43 @@ SETTINGS = ("haptic_rate_hz", "max_force", "force_scale", "tool_frame", "pose_sc
 """The node parameters the renderer takes (same names, meaning and defaults: gfem_ros.parameters)."""
 
 _MIN_GAP = 0.95  # of a period: the closest two wrenches may follow each other
+SERVICE_PERIOD = 0.05  # [s] between two turns of the executor (parameter services, /diagnostics)
+
+
+class _SubscriptionWait:
+    """Waits for messages on a few subscriptions with one rcl wait set and runs their callbacks
+    (what an executor does for them, without its Python bookkeeping; rclpy 7.1's own calls)."""
+
+    def __init__(self, context, subscriptions):
+        self._context = context
+        self._subs = list(subscriptions)
+        with context.handle:
+            self._ws = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, context.handle)
+
+    def wait(self, timeout: float) -> None:
+        with ExitStack() as stack:
+            stack.enter_context(self._context.handle)
+            handles = [s.handle for s in self._subs]
+            for h in handles:
+                stack.enter_context(h)
+            ws = self._ws
+            ws.clear_entities()
+            for h in handles:
+                ws.add_subscription(h)
+            ws.wait(max(int(timeout * 1e9), 0))
+            ready = ws.get_ready_entities("subscription")
+            for sub, h in zip(self._subs, handles):
+                if h.pointer in ready:
+                    taken = h.take_message(sub.msg_type, sub.raw)
+                    if taken is not None:
+                        sub.callback(taken[0])
 
 
 def renderer_settings(params: dict, bounds=None) -> dict:
     """The renderer's settings from node parameters (`SETTINGS`) and the scene's bounds (lo, hi)
     [m] (None: unknown yet, no workspace check)."""
     s = {k: params[k] for k in SETTINGS}
+    s["haptic_realtime"] = bool(params.get("haptic_realtime", True))
     s["pose_offset"] = [float(v) for v in s["pose_offset"]]
     s["bounds"] = None if bounds is None else [[float(v) for v in b] for b in bounds]
     return s
@@ -72,9 +108,11 @@ class HapticRenderer(Node):
         self._model_arrival = None
         self.state = "starting"
         self.status_message = ""
+        self.priority = "normal"  # what gfem_ros.realtime.raise_priority got, for /diagnostics
         self.configure(settings)
         self._new_haptic()
         self.pose_sub = self.create_subscription(PoseStamped, pose_topic, self._on_pose, topics.POSE.qos)
+        self.fast_subscriptions = [self.pose_sub]  # waited on by the loop itself (see the module docstring)
         self.wrench_pub = self.create_publisher(WrenchStamped, wrench_topic, topics.WRENCH.qos)
         self.diag_pub = self.create_publisher(topics.DIAGNOSTICS.type, topics.DIAGNOSTICS.name, topics.DIAGNOSTICS.qos)
         self.executor_ = SingleThreadedExecutor(context=self.context)
@@ -143,11 +181,16 @@ class HapticRenderer(Node):
         before every render (the child reads its shared memory there); `self.write_status()`
         (a hook, by default nothing) every `status_every` [s], /diagnostics every second."""
         self.state = "running" if self.state == "starting" else self.state
+        waiter = _SubscriptionWait(self.context, self.fast_subscriptions)
         last = time.monotonic()
         deadline = last + self.period
-        next_status = next_diag = last
+        next_status = next_diag = next_service = last
         while keep_going() and self.context.ok():
             now = time.monotonic()
+            if now >= next_service:
+                self.executor_.spin_once(timeout_sec=0.0)
+                next_service = now + SERVICE_PERIOD
+                now = time.monotonic()
             pose = self._pose
             new_pose = pose is not None and pose[4] != self._answered
             due = now >= deadline or (new_pose and now - last >= _MIN_GAP * self.period)
@@ -155,7 +198,7 @@ class HapticRenderer(Node):
                 wait = deadline - now
                 if new_pose:  # too soon after the last wrench: answer at the gap's end
                     wait = min(wait, last + _MIN_GAP * self.period - now)
-                self.executor_.spin_once(timeout_sec=max(wait, 0.0))
+                waiter.wait(wait)
                 continue
             if now - deadline > 0.5 * self.period:
                 self.counts["misses"] += 1
@@ -227,6 +270,7 @@ class HapticRenderer(Node):
                 f"no new local contact model for {age:.1f} s (simulation stalled?): the force faded to zero")
         else:
             status.level, status.message = DiagnosticStatus.OK, "rendering"
+        d["priority"] = self.priority
         status.values = [KeyValue(key=k, value=f"{v:.6g}" if isinstance(v, float) else str(v)) for k, v in d.items()]
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()

@@ -36,12 +36,14 @@ MODEL_SIZE = MODEL_VALUES + 2
 STATUS_FIELDS = (
     "pid", "heartbeat", "ticks", "misses", "wrenches", "latency_ms_median", "latency_ms_p99", "dissipated_j",
     "force_x", "force_y", "force_z", "torque_x", "torque_y", "torque_z", "stamp_sec", "stamp_nanosec", "state",
-    "model_age_s", "poses_rejected", "resets",
+    "model_age_s", "poses_rejected", "resets", "priority",
 )
 """The renderer's status values (float64 each): counters since it started; `state` is one of
 STATES; force and torque are the last published wrench (tool frame) and its stamp."""
 
 STATES = ("starting", "running", "parent_lost", "stopped")
+PRIORITIES = ("normal", "nice", "SCHED_FIFO")
+"""`priority` in the status: the first word of what gfem_ros.realtime.raise_priority got."""
 
 _SETTINGS_BYTES = 8192
 _SLOT_BYTES = 256  # index, length, time_ns (8 bytes each), then the CDR bytes
