@@ -65,8 +65,8 @@ def test_a_node_with_a_remote_renderer_is_felt_through_gfem_haptics(ros, ros_env
         assert node.diagnostics()["haptic_ticks"] == 0, "the node renders nothing itself"
         force = listener.forces()[-1]
         assert force[2] > 0.0 and force[2] > 2 * np.hypot(force[0], force[1]), force  # pressed down, pushed up
-        pid = next(iter(listener.renderers))
-        assert pid == renderer.pid != os.getpid()
+        wait_for(lambda: listener.renderers, 10, "gfem_haptics' diagnostics")
+        assert list(listener.renderers) == [renderer.pid] and renderer.pid != os.getpid()
     finally:
         renderer.terminate()
         renderer.wait(timeout=10)
