@@ -304,8 +304,9 @@ def test_separate_processes_node_and_teleop(ros_env, tmp_path):
             assert summary["wrench_rate_hz"] > 250.0, summary  # haptic thread, not per step: see the in-process test
             assert summary["max_force_n"] > 0.0, ("palpation is felt", (tmp_path / "gfem_node.log").read_text())
             finished = time.time()
-            def after_run(msgs):  # the queue may still hold reports from before the run
-                return [m for m in msgs if m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec > finished]
+            def after_run(msgs):  # the queue may still hold reports from before the run; the renderer reports too
+                return [m for m in msgs if m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec > finished
+                        and m.status[0].name == "gfem: simulation"]
             while time.monotonic() < deadline and not after_run(diagnostics):
                 rclpy.spin_once(listener, timeout_sec=0.2)
             values = {kv.key: kv.value for kv in after_run(diagnostics)[-1].status[0].values}

@@ -13,8 +13,10 @@ From every wrench the device got (its trace):
     answers (same host, same clock), median / p99 / max, from `--settle` s on (past discovery);
   * held-pose force jitter: over the hold, from `--settle` s after the press ended, the force
     magnitude's largest deviation from its median (`held_jitter`, the target's measure), its
-    standard deviation (`held_jitter_rms`) and the largest change between two consecutive
-    wrenches (`held_tick_change`), each relative to the median force;
+    standard deviation (`held_jitter_rms`), the largest change between two consecutive
+    wrenches (`held_tick_change`) and the largest deviation from the force's 100-wrench moving
+    median (`held_jitter_hf`: what the rendering adds at the tick scale, without the simulated
+    tissue's own slow settling), each relative to the median force;
   * non-finite wrenches; and the node's own /diagnostics at the end (real-time factor, step
     time, haptic rate, its latency from pose arrival to publish).
 Targets (issue 18): >= 950 wrenches/s, latency median <= 1.5 ms and p99 <= 5 ms, jitter <= 5 %.
@@ -31,6 +33,7 @@ import tempfile
 import time
 
 import numpy as np
+from scipy.ndimage import median_filter
 
 from gfem_app.bench.common import add_output_arguments, log, write_outputs
 from gfem_sim.errors import GfemError
@@ -65,6 +68,25 @@ def _wait_for_diagnostics(env, node, timeout: float) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1]) if out.stdout.strip() else {}
 
 
+def _nodes_on(env, domain: int) -> list[str]:
+    """The ROS node names on `domain` (localhost), besides the probe's own."""
+    code = ("import rclpy, time, json\nrclpy.init(); n = rclpy.create_node('gfem_bench_probe'); time.sleep(2.5)\n"
+            "print(json.dumps([x for x in n.get_node_names() if x != 'gfem_bench_probe']))\n")
+    out = subprocess.run([sys.executable, "-c", code], env={**env, "ROS_DOMAIN_ID": str(domain)}, capture_output=True,
+                         text=True, timeout=60)
+    return json.loads(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 and out.stdout.strip() else ["?"]
+
+
+def _free_domain(env) -> int:
+    """A ROS domain no other node uses now: a device matched with another test's node would get
+    its wrenches too (domains 1-101, as the tests pick theirs)."""
+    rng = np.random.default_rng()
+    for domain in rng.permutation(np.arange(1, 102))[:20]:
+        if not _nodes_on(env, int(domain)):
+            return int(domain)
+    raise RuntimeError("no free ROS domain found in 20 tries (pass --domain-id)")
+
+
 def _analyse(trace: dict, duration: float, settle: float, press_end: float) -> dict:
     arrival = np.array(trace["arrival"])
     age = np.array(trace["age_ms"])
@@ -87,6 +109,8 @@ def _analyse(trace: dict, duration: float, settle: float, press_end: float) -> d
         "held_jitter": float(np.abs(h - median).max() / median) if h.size and median > 0 else None,
         "held_jitter_rms": float(h.std() / median) if h.size and median > 0 else None,
         "held_tick_change": float(np.abs(np.diff(h)).max() / median) if h.size > 1 and median > 0 else None,
+        "held_jitter_hf": (float(np.abs(h - median_filter(h, size=101, mode="nearest")).max() / median)
+                           if h.size > 101 and median > 0 else None),
         "non_finite_wrenches": int(np.sum(~np.isfinite(force).all(axis=1))),
         # for the PNG: the latencies and the held force (decimated to 1 in 5)
         "latency_ms": a.tolist(), "held_t": stamp[held][::5].tolist(), "held_force": h[::5].tolist(),
@@ -116,6 +140,7 @@ def run_case(renderer: str, condition: str, duration: float, depth: float, settl
         if device.returncode != 0:
             raise RuntimeError(f"gfem_teleop failed: {device.stderr[-2000:]}")
         after = _wait_for_diagnostics(env, node, 10.0)
+        others = [n for n in _nodes_on(env, int(env["ROS_DOMAIN_ID"])) if n not in ("gfem", "gfem_haptics", "bench_listener")]
         trace = json.loads(trace_path.read_text())
         device_summary = json.loads(device.stdout.strip().splitlines()[-1])
     finally:
@@ -132,6 +157,8 @@ def run_case(renderer: str, condition: str, duration: float, depth: float, settl
            "node_params": list(node_params)}
     row.update(_analyse(trace, duration, settle, press_end=1.0))
     row["device_priority"] = device_summary.get("priority")
+    row["ros_domain_id"] = int(env["ROS_DOMAIN_ID"])
+    row["other_nodes_on_domain"] = others  # at the end: anything here may have talked to the device
     row["poses_published"] = device_summary.get("poses_published")
     keys = ("real_time_factor", "step_ms_median", "haptic_rate_hz", "haptic_deadline_misses", "pose_to_wrench_ms_median",
             "pose_to_wrench_ms_p99", "poses_received", "haptic_priority")
@@ -156,9 +183,9 @@ def bench_haptics(renderers, conditions, duration: float = 8.0, depth: float = 0
                   node_params=(), domain_id: int | None = None, device_realtime: bool = True) -> list[dict]:
     env = dict(os.environ)
     # A domain of its own, localhost only: the bench must not talk to devices on the network.
-    env["ROS_DOMAIN_ID"] = str(domain_id if domain_id is not None else 1 + os.getpid() % 100)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    env["ROS_DOMAIN_ID"] = str(domain_id if domain_id is not None else _free_domain(env))
     root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH", "")) if p)
     rows = []
@@ -176,7 +203,7 @@ def bench_haptics(renderers, conditions, duration: float = 8.0, depth: float = 0
 
 
 def markdown_table(rows) -> str:
-    head = ("| renderer | condition | wrenches/s | latency median / p99 / max [ms] | held force [N] | jitter max / rms / tick | "
+    head = ("| renderer | condition | wrenches/s | latency median / p99 / max [ms] | held force [N] | jitter max / rms / tick / hf | "
             "non-finite | node RTF | node step [ms] |\n|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
@@ -185,7 +212,8 @@ def markdown_table(rows) -> str:
                      f"{r.get('latency_ms_median', float('nan')):.2f} / {r.get('latency_ms_p99', float('nan')):.2f} / "
                      f"{r.get('latency_ms_max', float('nan')):.1f} | {r.get('held_force_n', float('nan')):.3f} | "
                      f"{100 * (r.get('held_jitter') or float('nan')):.1f} / {100 * (r.get('held_jitter_rms') or float('nan')):.2f} / "
-                     f"{100 * (r.get('held_tick_change') or float('nan')):.2f} % | {r.get('non_finite_wrenches', 0)} | "
+                     f"{100 * (r.get('held_tick_change') or float('nan')):.2f} / {100 * (r.get('held_jitter_hf') or float('nan')):.2f} % | "
+                     f"{r.get('non_finite_wrenches', 0)} | "
                      f"{n.get('real_time_factor', float('nan')):.2f} | {n.get('step_ms_median', float('nan')):.0f} |")
     if rows:
         lines.append(f"\n{rows[0]['cpu']}; targets: >= 950 wrenches/s, latency median <= 1.5 ms, p99 <= 5 ms, jitter <= 5 %.")
