@@ -39,4 +39,4 @@ gfem:
     anchor_stiffness: 100.0  # read-only
     export_dir: exports
     haptic_renderer: process  # read-only; process | thread | remote (gfem_haptics renders tool/local_model)
-    haptic_realtime: true  # read-only; the renderer process asks for SCHED_FIFO (needs CAP_SYS_NICE / rtprio)
+    haptic_priority: normal  # read-only; normal | nice | fifo (the renderer process's scheduling)

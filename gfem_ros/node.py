@@ -128,6 +128,7 @@ class GfemNode(Node):
         if p["record"]:
             self._start_recording(p["record"], p["record_layout"], p["record_split_s"])
         self.haptic_process = None
+        self._renderer_pose_count = 0
         if p["haptic_renderer"] == "process":  # the recording gets the wrenches the child published
             record = (lambda data, ns: self._record(self.wrench_pub, data)) if self.recorder is not None else None
             self.haptic_process = HapticProcess(
@@ -357,6 +358,7 @@ class GfemNode(Node):
         while self._sim_rate.wait(self._stop):
             epoch = (time.monotonic(), self._sim_rate.misses, *self._haptic_counts())
             self._epoch = self._epoch or epoch
+            self._take_renderer_pose()
             report = self.sim.step()
             if report.reset:
                 self._restart(epoch)
@@ -445,6 +447,16 @@ class GfemNode(Node):
         if self.haptic_process is not None:
             self.haptic_process.write_model(vector)
         self.model_pub.publish(adapt.local_model_msg(vector))
+
+    def _take_renderer_pose(self) -> None:
+        """The renderer process takes every device pose: the step uses its latest one, should
+        this interpreter's executor (busy beside the simulation) not have taken it yet."""
+        if self.haptic_process is None:
+            return
+        latest = self.haptic_process.latest_pose()
+        if latest is not None and latest[2] != self._renderer_pose_count:
+            self._renderer_pose_count = latest[2]
+            self.sim.set_tool_pose(latest[0], latest[1])
 
     def _haptic_counts(self) -> tuple[int, int]:
         """(ticks, deadline misses) of the haptic loop so far, wherever it runs."""

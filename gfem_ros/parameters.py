@@ -79,8 +79,9 @@ SPECS = [
     Spec("haptic_renderer", "process", "where tool/contact_wrench is rendered: process (a child process with its own "
          "interpreter and ROS context), thread (a thread of the node), remote (none here: gfem_haptics beside the "
          "device renders tool/local_model)", read_only=True, choices=("process", "thread", "remote")),
-    Spec("haptic_realtime", True, "the renderer process asks for real-time scheduling (SCHED_FIFO, else nice -10; "
-         "needs CAP_SYS_NICE or an rtprio limit, else it runs at normal priority and says so)", read_only=True),
+    Spec("haptic_priority", "normal", "scheduling of the renderer process: normal, nice (-10) or fifo (SCHED_FIFO; "
+         "both need CAP_SYS_NICE or an rtprio/nice limit, else it runs at normal priority and says so)", read_only=True,
+         choices=("normal", "nice", "fifo")),
 ]
 BY_NAME = {s.name: s for s in SPECS}
 

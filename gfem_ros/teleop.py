@@ -37,7 +37,7 @@ class TeleopNode(Node):
         super().__init__(name, **kwargs)
         defaults = {"motion": "palpate", "rate_hz": 1000.0, "contact": [0.0, 0.0, 0.0], "tool_radius": 0.005,
                     "depth": 0.003, "amplitude": 0.02, "period": 2.0, "duration": 0.0, "frame_id": "world",
-                    "reliable": False, "summary": False, "trace": "", "realtime": False}
+                    "reliable": False, "summary": False, "trace": "", "priority": "normal", "min_subscribers": 1}
         for k, v in defaults.items():
             self.declare_parameter(k, v)
         self.p = {k: self.get_parameter(k).value for k in defaults}
@@ -104,7 +104,8 @@ class TeleopNode(Node):
         # A scripted motion starts once someone listens (discovery takes up to a few seconds), so
         # the simulation sees all of it; a real device would just stream.
         waited = time.monotonic()
-        while self.pose_pub.get_subscription_count() == 0 and time.monotonic() - waited < 10.0:
+        # min_subscribers: e.g. 2 for a node whose renderer runs in its own process (both take the pose).
+        while self.pose_pub.get_subscription_count() < p["min_subscribers"] and time.monotonic() - waited < 10.0:
             if self._stop.wait(0.01):
                 return
         rate = FixedRate(p["rate_hz"])
@@ -131,8 +132,8 @@ def main(args=None):
     node = None
     try:
         node = TeleopNode()
-        # A device driver's loop runs at real-time priority; with realtime:=true so does this one.
-        node.priority = raise_priority(node.p["realtime"])
+        # A device driver's loop may run at real-time priority: priority:=fifo (or nice) here.
+        node.priority = raise_priority(node.p["priority"])
         node.start()
         executor = SingleThreadedExecutor()  # one for the run: rclpy.spin_once would add and remove the node each call
         executor.add_node(node)

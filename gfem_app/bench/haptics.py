@@ -118,7 +118,7 @@ def _analyse(trace: dict, duration: float, settle: float, press_end: float) -> d
 
 
 def run_case(renderer: str, condition: str, duration: float, depth: float, settle: float, node_params, env, workdir,
-             device_realtime: bool = True) -> dict:
+             device_priority: str = "normal") -> dict:
     node_cmd = [sys.executable, "-m", "gfem_ros.node", "--ros-args", "--params-file", str(_config()),
                 "-p", f"haptic_renderer:={renderer}", *sum((["-p", p] for p in node_params), [])]
     node_log = open(Path(workdir) / f"node-{renderer}-{condition}.log", "w")
@@ -136,7 +136,9 @@ def run_case(renderer: str, condition: str, duration: float, depth: float, settl
         log(f"[gfem] bench haptics: {renderer} renderer, {condition}: the device presses {1e3 * depth:g} mm for {duration:g} s")
         device = subprocess.run([sys.executable, "-m", "gfem_ros.teleop", "--ros-args", "-p", "motion:=press",
                                  "-p", f"depth:={depth}", "-p", f"duration:={duration}", "-p", "summary:=true",
-                                 "-p", f"trace:={trace_path}", "-p", f"realtime:={str(device_realtime).lower()}"], env=env, capture_output=True, text=True, timeout=duration + 60)
+                                 "-p", f"trace:={trace_path}", "-p", f"priority:={device_priority}",
+                                 # the node and its renderer process both take the pose: start once both are matched
+                                 "-p", f"min_subscribers:={2 if renderer == 'process' else 1}"], env=env, capture_output=True, text=True, timeout=duration + 60)
         if device.returncode != 0:
             raise RuntimeError(f"gfem_teleop failed: {device.stderr[-2000:]}")
         after = _wait_for_diagnostics(env, node, 10.0)
@@ -180,7 +182,7 @@ def _config() -> Path:
 
 
 def bench_haptics(renderers, conditions, duration: float = 8.0, depth: float = 0.003, settle: float = 1.0,
-                  node_params=(), domain_id: int | None = None, device_realtime: bool = True) -> list[dict]:
+                  node_params=(), domain_id: int | None = None, device_priority: str = "normal") -> list[dict]:
     env = dict(os.environ)
     # A domain of its own, localhost only: the bench must not talk to devices on the network.
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -194,7 +196,7 @@ def bench_haptics(renderers, conditions, duration: float = 8.0, depth: float = 0
             if renderer not in ("process", "thread"):
                 raise ValueError(f"renderer {renderer!r}; allowed: process, thread")
             for condition in conditions:
-                rows.append(run_case(renderer, condition, duration, depth, settle, node_params, env, workdir, device_realtime))
+                rows.append(run_case(renderer, condition, duration, depth, settle, node_params, env, workdir, device_priority))
                 r = rows[-1]
                 log(f"[gfem]   {r.get('wrench_rate_hz', 0):.0f} wrenches/s, latency {r.get('latency_ms_median', float('nan')):.2f} / "
                     f"{r.get('latency_ms_p99', float('nan')):.2f} / {r.get('latency_ms_max', float('nan')):.1f} ms, "
@@ -259,8 +261,8 @@ def add_parser(bsub) -> None:
     s.add_argument("--settle", type=float, default=1.0, help="[s] skipped at the start and after the press")
     s.add_argument("--node-param", action="append", default=[], metavar="NAME:=VALUE", help="a gfem_node parameter (repeatable)")
     s.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for the run (default: one of its own)")
-    s.add_argument("--device-normal-priority", action="store_true",
-                   help="run the scripted device at normal priority (default: real-time, as a device driver runs)")
+    s.add_argument("--device-priority", default="normal", choices=("normal", "nice", "fifo"),
+                   help="the scripted device's scheduling (gfem_ros.realtime); the node's: --node-param haptic_priority:=...")
     add_output_arguments(s, png="latency distribution and held force")
 
 
@@ -268,7 +270,7 @@ def main(args) -> int:
     t0 = time.perf_counter()
     try:
         rows = bench_haptics(args.renderers.split(","), args.conditions.split(","), args.duration, args.depth, args.settle,
-                             args.node_param, args.domain_id, not args.device_normal_priority)
+                             args.node_param, args.domain_id, args.device_priority)
     except ValueError as exc:
         raise GfemError(str(exc)) from None
     log(f"[gfem] bench: {time.perf_counter() - t0:.0f} s")

@@ -67,10 +67,10 @@ def main(argv=None) -> int:
         settings, settings_seq = got
         log = channel.wrenches.append if settings.get("log_wrenches") else None
         renderer = HapticRenderer(args.name, settings, args.pose, args.wrench, args.namespace, log_wrench=log)
-        renderer.priority = raise_priority(settings.get("haptic_realtime", True))  # after the middleware's threads exist
-        if not renderer.priority.startswith("SCHED_FIFO"):
-            renderer.get_logger().warning(f"haptic renderer at {renderer.priority} priority: on a busy machine its "
-                                          "latency suffers (README: haptic_realtime)")
+        asked = settings.get("haptic_priority", "normal")
+        renderer.priority = raise_priority(asked)  # after the middleware's threads exist: theirs too
+        if asked != "normal" and renderer.priority.startswith("normal"):
+            renderer.get_logger().warning(f"haptic renderer at {renderer.priority} priority (README: haptic_priority)")
         gc.freeze()  # what exists now is never collected: shorter collector pauses in the loop
         seen = {"settings": settings_seq, "model_write": 0, "model": None}
 
@@ -107,6 +107,7 @@ def main(argv=None) -> int:
             channel.write_status(s)
 
         renderer.write_status = write_status
+        renderer.on_pose = lambda p, q, stamp, count: channel.pose.write([*p, *q, stamp, count])
         renderer.run(keep_going, poll)
         write_status()
         renderer.publish_diagnostics()

@@ -125,6 +125,15 @@ class HapticProcess:
             self._settings = dict(settings, log_wrenches=self._record is not None)
             self.channel.write_settings(self._settings)
 
+    def latest_pose(self):
+        """(position [m], quaternion, count) of the latest pose the renderer accepted (scene
+        frame, the node's checks), or None before the first."""
+        got = self.channel.pose.read() if self.channel is not None else None
+        if got is None or got[1] == 0:
+            return None
+        v = got[0]
+        return v[0:3].copy(), v[3:7].copy(), int(v[8])
+
     # -- watching it -----------------------------------------------------------------------------
     def _watch(self) -> None:
         while not self._stopping.wait(self.WATCH_PERIOD):

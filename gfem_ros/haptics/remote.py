@@ -10,7 +10,7 @@ the model (by one step, as the simulation already does), never the 1 kHz loop. T
 scheme of local linear models: the rendering is gfem_ros.haptics.renderer's, the same as the
 node's own. Parameters: the node's that concern the renderer (`haptic_rate_hz`, `max_force`,
 `force_scale`, `tool_frame`, `pose_scale`, `pose_offset`, `pose_frame`, `workspace_margin`,
-`max_pose_jump`, `max_stamp_lead`, `max_stamp_age`, `haptic_realtime`; same defaults, see
+`max_pose_jump`, `max_stamp_lead`, `max_stamp_age`, `haptic_priority`; same defaults, see
 gfem_ros.parameters);
 the workspace for the pose checks comes with the model. No model for 0.5 s (the simulation
 stopped, or the link): the force fades to zero, and ramps back in with the next model.
@@ -49,8 +49,12 @@ class RemoteRenderer(HapticRenderer):
             reason = parameters.check(k, v)
             if reason:
                 raise ValueError(f"parameter {reason}")
-        self.declare_parameter("haptic_realtime", True, parameters.descriptor(parameters.BY_NAME["haptic_realtime"]))
-        self.realtime = bool(self.get_parameter("haptic_realtime").value)
+        spec = parameters.BY_NAME["haptic_priority"]
+        self.declare_parameter(spec.name, spec.default, parameters.descriptor(spec))
+        self.asked_priority = self.get_parameter(spec.name).value
+        reason = parameters.check(spec.name, self.asked_priority)
+        if reason:
+            raise ValueError(f"parameter {reason}")
         self.configure(renderer_settings(values))
         self.models_rejected = 0
         self.model_sub = self.create_subscription(topics.LOCAL_MODEL.type, topics.LOCAL_MODEL.name, self._on_model, MODEL_QOS)
@@ -85,7 +89,7 @@ def main(args=None):
     node = None
     try:
         node = RemoteRenderer()
-        node.priority = raise_priority(node.realtime)
+        node.priority = raise_priority(node.asked_priority)
         node.get_logger().info(f"rendering {node.wrench_pub.topic_name} at {node.settings['haptic_rate_hz']:g} Hz "
                                f"from {node.model_sub.topic_name} and {node.pose_sub.topic_name}")
         node.run(lambda: True)

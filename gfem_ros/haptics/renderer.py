@@ -81,7 +81,7 @@ def renderer_settings(params: dict, bounds=None) -> dict:
     """The renderer's settings from node parameters (`SETTINGS`) and the scene's bounds (lo, hi)
     [m] (None: unknown yet, no workspace check)."""
     s = {k: params[k] for k in SETTINGS}
-    s["haptic_realtime"] = bool(params.get("haptic_realtime", True))
+    s["haptic_priority"] = str(params.get("haptic_priority", "normal"))
     s["pose_offset"] = [float(v) for v in s["pose_offset"]]
     s["bounds"] = None if bounds is None else [[float(v) for v in b] for b in bounds]
     return s
@@ -145,6 +145,10 @@ class HapticRenderer(Node):
             return
         self._pose_seq += 1
         self._pose = (position, quaternion, msg.header.stamp, arrival, self._pose_seq)
+        self.on_pose(position, quaternion, stamp, self._pose_seq)
+
+    def on_pose(self, position, quaternion, stamp: float, count: int) -> None:
+        """Hook: an accepted pose (scene frame); the child hands it to the simulation here."""
 
     def set_model(self, fields: dict) -> None:
         """A new local contact model (`msg_adapters.local_model_from_vector` fields). One taken

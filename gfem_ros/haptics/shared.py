@@ -6,6 +6,9 @@ One `multiprocessing.shared_memory` segment, created by the node, attached by th
               `msg_adapters.local_model` plus [model sequence, monotonic time written [s]]
     settings  node -> child: the renderer's settings as JSON (rate, limits, frames, pose checks)
     status    child -> node: the renderer's counters, its last wrench, its pid and heartbeat
+    pose      child -> node: the latest pose it accepted (scene frame): position, quaternion,
+              stamp [s], count; the simulation steps with it (it does not wait for its own
+              executor to take the 1 kHz stream)
     wrenches  child -> node: the serialized wrenches it published, for the node's recording
 
 Each of the first three is a seqlock (one writer): the writer makes the sequence odd, writes,
@@ -42,8 +45,11 @@ STATUS_FIELDS = (
 STATES; force and torque are the last published wrench (tool frame) and its stamp."""
 
 STATES = ("starting", "running", "parent_lost", "stopped")
-PRIORITIES = ("normal", "nice", "SCHED_FIFO")
+PRIORITIES = ("normal", "nice", "SCHED_FIFO")  # the words raise_priority's answers start with
 """`priority` in the status: the first word of what gfem_ros.realtime.raise_priority got."""
+
+POSE_SIZE = 9
+"""The pose block: position xyz [m], quaternion xyzw, stamp [s], count of accepted poses."""
 
 _SETTINGS_BYTES = 8192
 _SLOT_BYTES = 256  # index, length, time_ns (8 bytes each), then the CDR bytes
@@ -73,7 +79,7 @@ class SeqLock:
         """How many writes completed so far times two (odd while one is under way)."""
         return int(self._seq[0])
 
-    def read(self, retries: int = 10000):
+    def read(self, retries: int = 1000):
         """(values copy, sequence) of a completed write, or None if none could be read whole."""
         for attempt in range(retries):
             s = int(self._seq[0])
@@ -155,12 +161,14 @@ class SharedChannel:
         offset += SeqLock.nbytes(_SETTINGS_BYTES, np.uint8)
         self.status = SeqLock(buf, offset, len(STATUS_FIELDS))
         offset += SeqLock.nbytes(len(STATUS_FIELDS))
+        self.pose = SeqLock(buf, offset, POSE_SIZE)
+        offset += SeqLock.nbytes(POSE_SIZE)
         self.wrenches = WrenchLog(buf, offset, self.WRENCH_SLOTS)
 
     @classmethod
     def size(cls) -> int:
         return (SeqLock.nbytes(MODEL_SIZE) + SeqLock.nbytes(_SETTINGS_BYTES, np.uint8)
-                + SeqLock.nbytes(len(STATUS_FIELDS)) + WrenchLog.nbytes(cls.WRENCH_SLOTS))
+                + SeqLock.nbytes(len(STATUS_FIELDS)) + SeqLock.nbytes(POSE_SIZE) + WrenchLog.nbytes(cls.WRENCH_SLOTS))
 
     @classmethod
     def create(cls) -> SharedChannel:
@@ -204,7 +212,7 @@ class SharedChannel:
         return dict(zip(STATUS_FIELDS, got[0].tolist()))
 
     def close(self) -> None:
-        for part in (self.model, self.settings, self.status, self.wrenches):
+        for part in (self.model, self.settings, self.status, self.pose, self.wrenches):
             part.release()  # no views left: the mapping can close
         self.shm.close()
         if self.owner:
