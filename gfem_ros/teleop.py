@@ -12,6 +12,10 @@ The motions (gfem_sim/motions.py) are written relative to a contact point on the
   cut      slide along x across the surface and, half way, publish the traced line on `cut_line`
   tear     press 2 * `depth` in and pull sideways fast (4 * amplitude / period): a shear that tears
            a fracturing scene
+
+It starts once `min_subscribers` subscribers take the pose (2 for a node whose renderer runs in
+its own process), at `priority` (normal, nice, fifo: gfem_ros.realtime); `summary:=true` prints
+what it got as JSON, `trace:=FILE` writes every wrench (arrival, age, pose stamp, force).
 """
 
 from __future__ import annotations
