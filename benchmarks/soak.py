@@ -218,7 +218,7 @@ class Device:
 
     def _on_diagnostics(self, msg) -> None:
         for status in msg.status:
-            if not status.name.startswith("gfem"):
+            if status.name != "gfem: simulation":  # the node's; the renderer's lines have other keys
                 continue
             d = {}
             for kv in status.values:

@@ -86,7 +86,8 @@ def main(argv=None) -> int:
             if seq != seen["settings"] and not seq & 1:
                 got = channel.read_settings()
                 if got is not None:
-                    renderer.configure({**got[0]}), seen.update(settings=got[1])
+                    renderer.configure(got[0])
+                    seen["settings"] = got[1]
             seq = channel.model.sequence
             if seq != seen["model_write"] and stop["at"] is None:
                 got = channel.model.read()
