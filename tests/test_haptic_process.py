@@ -155,6 +155,13 @@ def test_the_node_renders_in_a_separate_process_and_restarts_it_after_a_crash(ro
         assert fields["valid"] and np.allclose(fields["position"], [0.0, 0.0, 0.003]) and fields["force"][2] > 0.0
         d = node.diagnostics()
         assert d["wrenches_published"] > 300 and d["haptic_ticks"] > 0 and d["haptic_renderer"] == "process"
+        from rclpy.parameter import Parameter
+
+        cap = 0.5 * float(np.linalg.norm(force))  # a parameter change reaches the renderer process
+        assert node.set_parameters([Parameter("max_force", value=cap)])[0].successful
+        wait_for(lambda: np.linalg.norm(listener.forces(since=time.monotonic() - 0.1)[-1:]) > 0.0
+                 and np.all(np.linalg.norm(listener.forces(since=time.monotonic() - 0.1), axis=1) <= cap + 1e-9), 20,
+                 "the renderer capping the force at the new max_force")
 
         killed = time.monotonic()
         os.kill(child, signal.SIGKILL)
