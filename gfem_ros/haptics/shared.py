@@ -16,7 +16,7 @@ makes it even again; a reader copies between two reads of the sequence and retri
 odd or changed, so a snapshot is never torn and a writer never waits for a reader (a renderer
 that stalls cannot stall the simulation, nor the reverse). This relies on the stores becoming
 visible in program order, as x86-64 guarantees (numpy writes them one C call after another);
-a writer that dies mid-write leaves the sequence odd, and `read` gives up (None) after its
+a writer that dies mid-write leaves the sequence odd, and `read` gives up (None) after a few
 retries, which the renderer treats as no new model (it goes stale and fades).
 The wrench log is a ring of fixed slots, each stamped with its index after it is written.
 """
@@ -79,16 +79,17 @@ class SeqLock:
         """How many writes completed so far times two (odd while one is under way)."""
         return int(self._seq[0])
 
-    def read(self, retries: int = 1000):
-        """(values copy, sequence) of a completed write, or None if none could be read whole."""
-        for attempt in range(retries):
+    def read(self, retries: int = 8):
+        """(values copy, sequence) of a completed write, or None if none could be read whole in
+        `retries` tries (the caller keeps what it had). Few tries, no waiting: a reader thread
+        that loses the interpreter lock between its two reads of the sequence sees the writer
+        move on at every try, and a long retry loop stalled the node's threads for seconds."""
+        for _ in range(retries):
             s = int(self._seq[0])
             if not s & 1:
                 data = self._data.copy()
                 if int(self._seq[0]) == s:
                     return data, s
-            if attempt % 64 == 63:
-                os.sched_yield()  # the writer may be descheduled mid-write: let it finish
         return None
 
     def release(self) -> None:
