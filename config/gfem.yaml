@@ -43,3 +43,5 @@ gfem:
     brush_reach: 0.0  # read-only; 0: the tool radius
     anchor_stiffness: 100.0  # read-only
     export_dir: exports
+    haptic_renderer: process  # read-only; process | thread | remote (gfem_haptics renders tool/local_model)
+    haptic_priority: normal  # read-only; normal | nice | fifo (the renderer process's scheduling)

@@ -5,15 +5,20 @@ Each instrument `<name>` of the node's `instruments` parameter has (relative nam
     sub <name>/measured_cp      PoseStamped (best effort, depth 1): the latest pose wins
     sub <name>/jaw/measured_js  sensor_msgs/JointState, graspers only: position[0] is the jaw
                                 angle [rad] (CRTK's jaw), 0 closed .. <name>_max_jaw_angle
-    pub <name>/contact_wrench   WrenchStamped in <name>_frame, from its own haptic thread
+    pub <name>/contact_wrench   WrenchStamped in <name>_frame, from its own renderer
+    pub <name>/local_model      Float64MultiArray (msg_adapters.local_model): each step's model
 
 Poses pass the node's pose gate (one per instrument: each device has its own history); a
-refused pose or jaw angle is dropped, counted and logged. The haptic loop renders the force at
-the instrument's latest pose from its own local contact model, stamped with that pose's stamp.
+refused pose or jaw angle is dropped, counted and logged. The renderer (`haptic_renderer`)
+renders the force at the instrument's latest pose from its own local contact model, stamped
+with that pose's stamp: a child process of its own (`process`, gfem_ros.haptics, the default),
+a thread of the node (`thread`), or none (`remote`: gfem_haptics beside the device renders
+<name>/local_model).
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 import threading
 import time
 
@@ -21,8 +26,10 @@ from geometry_msgs.msg import PoseStamped, WrenchStamped
 import numpy as np
 from sensor_msgs.msg import JointState
 
+from gfem_ros.haptics.process import HapticProcess, model_vector
+from gfem_ros.haptics.renderer import renderer_settings
 from gfem_ros.rate import FixedRate
-from gfem_ros.topics import JAW_QOS, POSE_QOS, WRENCH_DEPTH
+from gfem_ros.topics import JAW_QOS, LOCAL_MODEL, POSE_QOS, WRENCH_DEPTH
 from gfem_sim.errors import GfemError
 from gfem_sim.fem.contact import quaternion_to_matrix
 from gfem_sim.haptics.rendering import HapticModel
@@ -49,6 +56,9 @@ class InstrumentIO:
         if self.instrument.grasper:
             self.jaw_sub = node.create_subscription(JointState, f"{name}/jaw/measured_js", self._on_jaw, JAW_QOS)
         self.wrench_pub = node.create_publisher(WrenchStamped, f"{name}/contact_wrench", WRENCH_DEPTH)
+        self.model_pub = node.create_publisher(LOCAL_MODEL.type, f"{name}/local_model", LOCAL_MODEL.qos)
+        self.process = None  # its HapticProcess (haptic_renderer: process), made by make_renderer
+        self._renderer_pose_count = 0
 
     @property
     def endpoints(self) -> list:
@@ -95,9 +105,65 @@ class InstrumentIO:
             return
         node.stats["jaws_received"] += 1
 
+    # -- the renderer process -------------------------------------------------------------------
+    def make_renderer(self) -> None:
+        """Its renderer process, where `haptic_renderer` is process (started by start_renderer)."""
+        node = self.node
+        if node.params["haptic_renderer"] != "process":
+            return
+        record = (lambda data, ns: node.record(self.wrench_pub, data)) if node.recorder is not None else None
+        # The default instrument's renderer node is <node>_haptics, as with one tool.
+        name = f"{node.get_name()}_haptics" if self.name == "tool" else f"{node.get_name()}_{self.name}_haptics"
+        self.process = HapticProcess(name, node.get_namespace(), self.pose_sub.topic_name, self.wrench_pub.topic_name,
+                                     self._settings(), lambda msg: node.publish(self.wrench_pub, msg), node.get_logger(), record)
+
+    def _settings(self) -> dict:
+        return {**renderer_settings(self.node.params, self.node.bounds), "tool_frame": self.frame}
+
+    def start_renderer(self) -> None:
+        if self.process is not None:
+            self.process.start()
+
+    def stop_renderer(self) -> None:
+        if self.process is not None:
+            self.process.stop()
+
+    def configure_renderer(self) -> None:
+        """A node parameter changed: the renderer process takes the new settings."""
+        if self.process is not None and self.process.channel is not None:
+            self.process.configure(self._settings())
+
+    def haptic_counts(self) -> tuple[int, int]:
+        """(ticks, deadline misses) of its haptic loop so far, wherever it runs."""
+        if self.process is not None:
+            c = self.process.counts()
+            return c["ticks"], c["misses"]
+        return self.rate.ticks, self.rate.misses
+
     # -- simulation thread -----------------------------------------------------------------------
+    def take_renderer_pose(self) -> None:
+        """The renderer process takes every device pose: the step uses its latest one, should
+        the node's executor (busy beside the simulation) not have taken it yet."""
+        if self.process is None:
+            return
+        latest = self.process.latest_pose()
+        if latest is not None and latest[2] != self._renderer_pose_count:
+            self._renderer_pose_count = latest[2]
+            self.node.sim.set_tool_pose(latest[0], latest[1], self.name)
+
+    def hand_over(self, model, valid: bool) -> None:
+        """A step's local contact model to the renderer (a diverged step's, `valid` False, is
+        never rendered: the force fades out instead) and on <name>/local_model."""
+        node = self.node
+        vector = model_vector(model, valid, node.stats["resets"], 1e-9 * node.get_clock().now().nanoseconds, node.bounds)
+        if self.process is not None:
+            self.process.write_model(vector)
+        elif node.params["haptic_renderer"] == "thread":
+            self.update(model if valid else replace(model, force=np.full(3, np.nan)))
+        self.model_pub.publish(adapt.local_model_msg(vector))
+
     def update(self, model) -> None:
-        """A new local contact model for the haptic loop."""
+        """A new local contact model for the haptic thread."""
         with self.haptic_lock:
             self.haptic.update(model)
 

@@ -24,13 +24,16 @@ Threads, data flowing one way through locks:
     pose from its local contact model (gfem_sim.haptics: clamped, passive) and publishes it in its
     frame, stamped with the stamp of the pose it answers, so any subscriber can read the
     pose-to-wrench latency.
+    With `haptic_renderer: process` (the default) each instrument's loop is not a thread but a
+    child process with its own interpreter and ROS context, fed through shared memory
+    (gfem_ros.haptics); with `remote` no renderer runs here. Each step's model is also published
+    on <name>/local_model.
 Deadline misses of both loops are counted and reported on /diagnostics, never hidden.
 """
 
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import replace
 import json
 import logging
 import sys
@@ -129,6 +132,8 @@ class GfemNode(Node):
         self.recorder = None
         if p["record"]:
             self._start_recording(p["record"], p["record_layout"], p["record_split_s"])
+        for i in self.instruments:  # after the recorder: a renderer process records what it publishes
+            i.make_renderer()
         self.create_timer(1.0, self._publish_diagnostics)
         m = self.sim.model
         self.get_logger().info(
@@ -158,6 +163,11 @@ class GfemNode(Node):
     gate = property(lambda self: self.instruments[0].gate)
     _pose = property(lambda self: self.instruments[0].pose)
     _haptic_rate = property(lambda self: self.instruments[0].rate)
+    haptic_process = property(lambda self: self.instruments[0].process)
+
+    def _haptic_counts(self) -> tuple[int, int]:
+        """(ticks, deadline misses) of the first instrument's haptic loop so far, wherever it runs."""
+        return self.instruments[0].haptic_counts()
 
     def get_logger(self):
         """The node's rcl logger, or once the context is shut down (SIGINT) the Python "gfem"
@@ -216,8 +226,11 @@ class GfemNode(Node):
         """Start the simulation and haptic threads (the executor is the caller's)."""
         self._publish_mesh()
         loops = [(self._simulation_loop, "gfem-simulation")]
-        loops += [(lambda i=i: self._until_shutdown(lambda: i.render(self._stop, self._latency_ms.append)), f"gfem-haptic-{i.name}")
-                  for i in self.instruments]
+        if self.params["haptic_renderer"] == "thread":
+            loops += [(lambda i=i: self._until_shutdown(lambda: i.render(self._stop, self._latency_ms.append)), f"gfem-haptic-{i.name}")
+                      for i in self.instruments]
+        for i in self.instruments:  # a renderer process each (haptic_renderer: process), waited for until it renders
+            i.start_renderer()
         for target, name in loops:
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
@@ -228,6 +241,8 @@ class GfemNode(Node):
         for t in self._threads:
             t.join(timeout=10.0)
         self._threads = []
+        for i in self.instruments:
+            i.stop_renderer()  # the force fades out; the last wrenches are recorded
 
     def destroy_node(self):
         self.stop()
@@ -342,6 +357,8 @@ class GfemNode(Node):
             elif change.name in ("pose_frame", "workspace_margin", "max_pose_jump", "max_stamp_lead", "max_stamp_age"):
                 for i in self.instruments:
                     i.gate = self._pose_gate().carry_over(i.gate)
+        for i in self.instruments:
+            i.configure_renderer()
         return SetParametersResult(successful=True)
 
     # -- simulation thread -----------------------------------------------------------------------
@@ -361,14 +378,15 @@ class GfemNode(Node):
     def _simulate(self) -> None:
         next_points = next_marker = time.monotonic()
         while self._sim_rate.wait(self._stop):
-            epoch = (time.monotonic(), self._sim_rate.misses, self._haptic_rate.ticks, self._haptic_rate.misses)
+            epoch = (time.monotonic(), self._sim_rate.misses, *self._haptic_counts())
             self._epoch = self._epoch or epoch
+            for i in self.instruments:
+                i.take_renderer_pose()
             report = self.sim.step()
             if report.reset:
                 self._restart(epoch)
             for i in self.instruments:  # never render a diverged step: the force fades out instead
-                model = self.sim.local_models[i.name]
-                i.update(_faded(model) if report.rolled_back else model)
+                i.hand_over(self.sim.local_models[i.name], not report.rolled_back)
             if report.rolled_back:
                 self.stats["rollbacks"] += 1
                 self.stats["unrecovered_steps"] += int(not report.recovered)
@@ -449,9 +467,12 @@ class GfemNode(Node):
         """The numbers /diagnostics reports, as a dict (also used by the demo's summary)."""
         started, sim_misses, haptic_ticks, haptic_misses = self._epoch or (time.monotonic(), 0, 0, 0)
         elapsed = time.monotonic() - started
-        haptic_ticks = self._haptic_rate.ticks - haptic_ticks if self._epoch else 0
+        ticks_now, misses_now = self._haptic_counts()
+        renderers = [i.process.counts() for i in self.instruments if i.process is not None]
+        haptic_ticks = ticks_now - haptic_ticks if self._epoch else 0
         step_ms = np.array(self._step_ms) if self._step_ms else np.zeros(1)
         latency = np.array(self._latency_ms) if self._latency_ms else np.full(1, np.nan)
+        renderer = renderers[0] if renderers else None  # the first instrument's (the keys of the one-tool node)
         report = self._last_report
         sim = self.sim
         d = {
@@ -463,16 +484,17 @@ class GfemNode(Node):
             "local_model_ms_median": float(np.median(self._local_ms)) if self._local_ms else 0.0,
             "deadline_misses": self._sim_rate.misses - sim_misses,
             "haptic_ticks": haptic_ticks,
-            "haptic_deadline_misses": self._haptic_rate.misses - haptic_misses if self._epoch else 0,
+            "haptic_deadline_misses": misses_now - haptic_misses if self._epoch else 0,
             "haptic_rate_hz": haptic_ticks / elapsed if elapsed > 0 else 0.0,
-            "pose_to_wrench_ms_median": float(np.median(latency)),
-            "pose_to_wrench_ms_p99": float(np.percentile(latency, 99)),
+            "pose_to_wrench_ms_median": renderer["latency_ms_median"] if renderer else float(np.median(latency)),
+            "pose_to_wrench_ms_p99": renderer["latency_ms_p99"] if renderer else float(np.percentile(latency, 99)),
             # |b - A dv| / |b| of the last Newton iteration's linear solve: one multigrid cycle
             # leaves a large fraction of a small b (the first iteration did most of the work).
             "linear_residual": report.residual if report else 0.0,
             "damaged_edges": report.damaged_edges if report else 0,
             "topology_version": sim.topology_version,
-            "haptic_energy_dissipated_j": self.haptic.dissipated,
+            "haptic_energy_dissipated_j": renderer["dissipated_j"] if renderer else self.haptic.dissipated,
+            "haptic_renderer": self.params["haptic_renderer"],
             "tool_mode": sim.tool_mode,
             "anchors": len(sim.attachments.anchors),
             "grabbed_nodes": 0 if sim.attachments.grab is None else int(sim.attachments.grab.nodes.size),
@@ -480,6 +502,10 @@ class GfemNode(Node):
         if sim.model.plasticity is not None:
             d["plastic_strain_max"] = float(sim.state.plastic_strain().max())
         d.update(self.stats)
+        if renderer:
+            d["wrenches_published"] = sum(r["wrenches"] for r in renderers)  # by the children (the node's fades: not counted)
+            d["haptic_process_restarts"] = sum(i.process.restarts for i in self.instruments)
+            d["haptic_priority"] = renderer["priority"]
         if self.params["record"]:
             d["recording"] = self.params["record"]
             d["recording_error"] = (self.recorder.error if self.recorder is not None else None) or self._record_error
@@ -503,6 +529,7 @@ class GfemNode(Node):
             status.level, status.message = DiagnosticStatus.OK, "running"
         status.values = [KeyValue(key=k, value=f"{v:.6g}" if isinstance(v, float) else str(v)) for k, v in d.items()]
         msg = DiagnosticArray(status=[status])
+        msg.status += [i.process.diagnostic_status() for i in self.instruments if i.process is not None]
         msg.header.stamp = self._stamp()
         self._publish(self.diag_pub, msg)
 
@@ -531,11 +558,6 @@ class _PythonLogger:
 
 
 _AFTER_SHUTDOWN = _PythonLogger("gfem")
-
-
-def _faded(model):
-    """A local model the haptic loop must not render (it fades its last force to zero)."""
-    return replace(model, force=np.full(3, np.nan))
 
 
 def _type_name(msg_type) -> str:

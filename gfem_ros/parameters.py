@@ -80,6 +80,12 @@ SPECS = [
          (0.0, 0.1), read_only=True),
     Spec("anchor_stiffness", 100.0, "anchor and brush springs: k = this x E x element size [N/m]", (1.0, 1.0e4), read_only=True),
     Spec("export_dir", "exports", "~/save writes the tet mesh (.vtu) and the surface (.obj) into this folder"),
+    Spec("haptic_renderer", "process", "where each instrument's <name>/contact_wrench is rendered: process (a child "
+         "process per instrument, with its own interpreter and ROS context), thread (a thread of the node per "
+         "instrument), remote (none here: gfem_haptics beside the device renders <name>/local_model)", read_only=True, choices=("process", "thread", "remote")),
+    Spec("haptic_priority", "normal", "scheduling of the renderer process: normal, nice (-10) or fifo (SCHED_FIFO; "
+         "both need CAP_SYS_NICE or an rtprio/nice limit, else it runs at normal priority and says so)", read_only=True,
+         choices=("normal", "nice", "fifo")),
 ]
 
 

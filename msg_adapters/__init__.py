@@ -19,6 +19,7 @@ from .geometry import (
     wrench_stamped_msg,
 )
 from .joint_state import jaw_from_msg, jaw_state_msg
+from .local_model import local_model_from_msg, local_model_from_vector, local_model_msg, local_model_vector
 from .marker import MarkerTriangles, marker_cdr, marker_msg, marker_triangles_from_cdr, marker_triangles_from_msg
 from .mesh import mesh_cdr, mesh_from_cdr, mesh_from_msg, mesh_msg
 from .pointcloud import pointcloud2_cdr, pointcloud2_msg, pointcloud2_points
@@ -29,6 +30,10 @@ __all__ = [
     "jaw_from_msg",
     "jaw_state_msg",
     "MarkerTriangles",
+    "local_model_from_msg",
+    "local_model_from_vector",
+    "local_model_msg",
+    "local_model_vector",
     "marker_cdr",
     "marker_msg",
     "marker_triangles_from_cdr",

@@ -65,6 +65,8 @@ def test_two_instruments_have_their_own_topics_and_the_session_replays_exactly(r
     arms = TwoArms(ros)
     try:
         assert [i.name for i in node.instruments] == ["probe", "grasper"]
+        assert len({i.process.pid for i in node.instruments}) == 2  # a renderer process each (haptic_renderer: process)
+        assert [i.model_pub.topic_name for i in node.instruments] == ["/probe/local_model", "/grasper/local_model"]
         assert node.pose_sub.topic_name == "/probe/measured_cp" and node.instruments[1].jaw_sub.topic_name == "/grasper/jaw/measured_js"
         wait_for(lambda: all(p.get_subscription_count() for p in arms.pose_pubs.values()), 30, "discovery")
 
