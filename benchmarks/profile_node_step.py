@@ -105,7 +105,7 @@ def profile(resolution="35k", device=None, dt=0.02, duration=2.0, newton_iterati
 
     result = {"scene": "block", "tet_count": sim.model.tet_count, "device": device_name(dev), "dt": dt,
               "newton_iterations": newton_iterations, "grid": solver.hierarchy.grid,
-              "cuda_graph": bool(getattr(solver, "use_cuda_graph", False)),
+              "graph": bool(getattr(solver, "use_graph", False)),
               "in_contact": summary([r for r in rows if r["in_contact"]]),
               "out_of_contact": summary([r for r in rows if not r["in_contact"]]), "steps": rows}
     for key in ("in_contact", "out_of_contact"):

@@ -159,7 +159,8 @@ def test_newton_on_the_device_takes_the_host_loops_steps(device):
     model, control = _pressed_block(device)
     runs = []
     for on_device in (False, True):
-        solver = SolverGalerkinMG(model, grid="50/all", options="pcg", newton_iterations=8, newton_tol=1e-7)
+        # Stepped, not replayed: the host loop's test reads the device, which a graph cannot.
+        solver = SolverGalerkinMG(model, grid="50/all", options="pcg", newton_iterations=8, newton_tol=1e-7, use_graph=False)
         solver._newton_on_device = on_device
         a, b = State(model), State(model)
         counts = []
@@ -182,7 +183,7 @@ def test_the_whole_step_captured_with_both_loops_replays_as_stepped(device):
     results = []
     for captured in (False, True):
         solver = SolverGalerkinMG(model, grid="50/all", options="pcg", newton_iterations=8, newton_tol=1e-7,
-                                  use_cuda_graph=False)
+                                  use_graph=False)
         start, end = State(model), State(model)
         solver.step(State(model), start, control, 0.01)  # a pressed start
         if captured:
@@ -197,3 +198,29 @@ def test_the_whole_step_captured_with_both_loops_replays_as_stepped(device):
     (expected, *counts), (x, *replayed) = results
     assert replayed == counts and counts[0] > 1
     assert np.abs(x - expected).max() <= 1e-12 * np.abs(expected).max()
+
+
+def test_the_default_step_is_replayed_as_a_graph_and_matches_the_launched_one(device):
+    """On every device the accurate default records its step once and replays it (on the CPU
+    Warp's recorded launch list, one Python call per step): over a pressing sequence it gives
+    the kernel-by-kernel step's iteration counts and states, and a new dt records a new graph.
+    Not bit for bit: a recorded step repeats what its first run did on the host side too (the
+    Chebyshev smoother's power iterations for a fresh eigenvalue estimate, where the launched
+    steps warm-start it), so the smoother differs in its last digits and the states by 2e-9 of
+    the body's size (measured). 1e-7 is far inside Newton's own test (1e-5 of the size); a
+    replay that froze an input (the tool, a matrix) would be off by the step's motion."""
+    model, control = _pressed_block(device)
+    runs = []
+    for use_graph in (True, False):
+        solver = SolverGalerkinMG(model, grid="50/all", options="accurate", newton_iterations=10, newton_tol=1e-5, use_graph=use_graph)
+        a, b = State(model), State(model)
+        counts = []
+        for dt in (0.01, 0.01, 0.01, 0.02):
+            solver.step(a, b, control, dt)
+            counts.append((solver.last_newton_iterations, solver.last_linear_iterations))
+            a, b = b, a
+        runs.append((a.positions.numpy(), counts, len(solver.graphs)))
+    (x_graph, graph_counts, graphs), (x_launched, launched_counts, none) = runs
+    assert graphs == 3 and none == 0  # (a -> b), (b -> a) at 0.01 s, and one at 0.02 s
+    assert graph_counts == launched_counts and max(n for n, _ in graph_counts) > 1
+    assert np.abs(x_graph - x_launched).max() <= 1e-7 * 0.1  # the block is 0.1 m

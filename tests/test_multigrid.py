@@ -170,3 +170,38 @@ def test_coarse_matrices_are_ready_for_a_cuda_graph_capture(sphere_model):
     assert len(solver.linear.levels) == 2  # a handle rebuild builds a new GalerkinMultigrid the same way
     for lvl in solver.linear.levels:
         assert lvl.A in linalg._ROW_TASKS
+
+
+def test_coarsening_caps_the_coarsest_level_only():
+    """`coarsening` c: the coarsest level keeps at most 1/c of the unknowns below it (3 per free
+    node, 12 per handle), at least one handle; the other levels and an uncapped grid stay."""
+    from gfem_sim.linalg.hierarchy import coarsest_count
+
+    assert coarsest_count([50], 150, 0.0) == [50]  # off
+    assert coarsest_count([50], 150, 4.0) == [9]  # 450 unknowns / 4 = 112 -> 9 handles (108)
+    assert coarsest_count([50], 2000, 4.0) == [50]  # 6000 / 4 = 1500 >= 600: as given
+    assert coarsest_count([1000, 50], 8000, 4.0) == [1000, 50]  # 12000 / 4 = 3000 >= 600
+    assert coarsest_count([1000, 400], 8000, 4.0) == [1000, 250]
+    assert coarsest_count([50], 3, 4.0) == [1]
+
+
+def test_the_accurate_presets_capped_coarse_level_gives_the_same_step(device):
+    """The accurate preset caps the block's 50 handles at 500 tets (150 free nodes: 9 handles).
+    Newton's test, not the coarse space, sets its accuracy: a pressing step agrees with the
+    uncapped one to well within that test (measured 2e-5 of the force on the node's palpation)."""
+    from gfem_sim.scene import load_scene
+    from gfem_sim.simulation import device_tool, Simulation
+
+    scene = load_scene("block", resolution=500)
+    forces, handles = [], []
+    for overrides in ({}, {"coarsening": 0.0}):
+        sim = Simulation(scene, device, device_tool(scene), solver_overrides=overrides)
+        handles.append(sim.solver.hierarchy.handle_counts)
+        top = scene.mesh.vertices[:, 2].max()
+        for k in range(6):
+            sim.set_tool_pose([0.0, 0.0, top + sim.tool.radius - 0.0005 * (k + 1)], [0.0, 0.0, 0.0, 1.0])
+            report = sim.step()
+        forces.append(report.force)
+    assert handles == [[9], [50]]
+    assert forces[1][2] > 0.05  # [N] it presses
+    assert np.abs(forces[0] - forces[1]).max() <= 1e-3 * np.linalg.norm(forces[1]), forces

@@ -151,9 +151,22 @@ def test_node_refuses_bad_poses_and_cut_lines_over_the_middleware(ros):
             dev.pose_pub.publish(msg)
             time.sleep(0.15)  # depth 1: one at a time
 
-        first = clock.now().to_msg()
-        send(pose([0.0, 0.0, 0.007], stamp=first))  # a good one first: the jump and order checks need a last pose
-        wait_for(lambda: node.stats["poses_received"] == 1, 10, "the first pose")
+        # A good one first: the jump and order checks need a last pose. Both pose gates must have
+        # it, the node's and its renderer process's (the step also takes the renderer's latest
+        # accepted pose): a best-effort reader may drop a message sent just after discovery,
+        # and a gate without a last pose would take the jump below. Sent, freshly stamped (an old
+        # stamp is refused), until both have it.
+        renderer = node.haptic_process
+        first = None
+
+        def both_have_it():
+            nonlocal first
+            first = clock.now().to_msg()
+            send(pose([0.0, 0.0, 0.007], stamp=first))
+            return node.stats["poses_received"] > 0 and (renderer is None or renderer.latest_pose() is not None)
+
+        wait_for(both_have_it, 10, "the first pose, at the node and at its renderer")
+        received = node.stats["poses_received"]
         soon = adapt.pose_stamped_msg([0, 0, 0], Q, first.sec + 1e-9 * first.nanosec + 1e-3).header.stamp  # 1 ms later
         future = clock.now().to_msg()
         future.sec += 10
@@ -163,7 +176,7 @@ def test_node_refuses_bad_poses_and_cut_lines_over_the_middleware(ros):
         for msg in bad:
             send(msg)
         wait_for(lambda: node.stats["poses_rejected"] == len(bad), 10, f"{len(bad)} rejections, got {node.stats}")
-        assert node.stats["poses_received"] == 1
+        assert node.stats["poses_received"] == received
         assert np.allclose(node.sim.tool.position, [0.0, 0.0, 0.007]) or node.sim.steps == 0
         nan_line = adapt.polygon_stamped_msg(np.zeros((2, 3)), 0.0, "world")
         nan_line.polygon.points[1].x = float("nan")  # the adapter refuses to build it; a device may not

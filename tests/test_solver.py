@@ -173,7 +173,7 @@ def test_cuda_graph_step_matches_cpu():
             a, b = b, a
         results[dev] = a.positions.numpy() - m.vertices
         if dev != "cpu":
-            assert solver.use_cuda_graph and len(solver.graphs) == 2
+            assert solver.use_graph and len(solver.graphs) == 2
     diff = np.abs(results["cpu"] - results["cuda:0"]).max() / np.abs(results["cpu"]).max()
     assert diff < 1e-9
 

@@ -46,7 +46,7 @@ def bench_fracture(cases, preset="paper", device=None, steps=50, warmup=5, log=p
             row = {"handle_rebuild_ms": rebuild_ms, "scene": scene.name, "tet_count": model.tet_count, "grid": grid, "preset": preset, "case": label,
                    "device": device_name(dev), "step_ms_median": ms, "steps_per_s": 1e3 / ms,
                    "damaged_edges_end": int(np.count_nonzero(final.damage.numpy())),
-                   "handle_rebuilds": getattr(solver, "handle_rebuilds", 0), "cuda_graph": bool(solver.use_cuda_graph)}
+                   "handle_rebuilds": getattr(solver, "handle_rebuilds", 0), "graph": bool(solver.use_graph)}
             rows.append(row)
             log(f"[gfem] {scene.name} {model.tet_count} tets {grid} {label}: {ms:.3f} ms/step ({1e3 / ms:.0f}/s)"
                 + (f", handle rebuild {rebuild_ms:.1f} ms" if rebuild_ms else ""))

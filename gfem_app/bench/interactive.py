@@ -57,13 +57,15 @@ def _contact(scene) -> np.ndarray:
 
 
 def run_scenario(name: str, resolution, device, dt: float = 0.02, warmup: int = 3, solver_overrides: dict | None = None,
-                 duration: float | None = None) -> dict:
-    """One scenario (for `duration` [s], None: the scenario's own); see the module docstring."""
+                 duration: float | None = None, graph: bool = True) -> dict:
+    """One scenario (for `duration` [s], None: the scenario's own); see the module docstring.
+    graph False launches the step kernel by kernel (Solver.use_graph), for comparison."""
     scene_name, motion, full, cut_times = SCENARIOS[name]
     duration = full if duration is None else float(duration)
     scene = gfem_sim.load_scene(scene_name, resolution=resolution)
     overrides = {k: v for k, v in (solver_overrides or {}).items() if v is not None}
     sim = Simulation(scene, device, tool=device_tool(scene, "sphere", 0.005, 0.5), solver_overrides=overrides, dt=dt)
+    sim.solver.use_graph = sim.solver.use_graph and graph
     contact = _contact(scene)
     pending = sorted(cut_times)
     rows = []
@@ -90,7 +92,7 @@ def run_scenario(name: str, resolution, device, dt: float = 0.02, warmup: int = 
         "device": device_name(device), "dt": dt, "solver": solver.name,
         "preset": overrides.get("preset") or scene.solver.get("preset") or OPTIONS["preset"].default,
         "tolerance": overrides.get("tolerance"), "newton_iterations_last": getattr(solver, "last_newton_iterations", None),
-        "cuda_graph": bool(getattr(solver, "use_cuda_graph", False)),
+        "graph": bool(getattr(solver, "use_graph", False)),
         "steps": len(rows), "step_ms_median": median, "step_ms_p99": float(np.percentile(steps, 99)),
         "step_ms_max": float(steps.max()), "steps_over_2x_median": int((steps > 2.0 * median).sum()),
         "topology_changes": len(changed), "topology_change_step_ms_max": max(changed) if changed else None,

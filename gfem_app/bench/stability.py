@@ -331,7 +331,7 @@ def _march(setup: CaseSetup, solver, steps: int) -> dict:
     last state reached), "steps_done", "failure" (None or its name), "max_speed" [m/s],
     "energy_ratio" (max excess / budget)}."""
     case, model = setup.case, setup.model
-    meter = SolverExplicit(model, use_cuda_graph=False)  # the same energy for every method
+    meter = SolverExplicit(model, use_graph=False)  # the same energy for every method
     a, b, control = State(model), State(model), Control(model)
     a.assign(setup.initial)
     control.set_tools(_tools_at(setup, 0.0))

@@ -80,7 +80,7 @@ def bench_step(scene_name="hanging_sphere", resolutions=("35k", "160k"), grids=(
                 "step_ms_median": median_ms,
                 "step_ms_p90": float(np.percentile(times, 90)),
                 "steps_per_s": 1e3 / median_ms,
-                "cuda_graph": bool(solver.use_cuda_graph),
+                "graph": bool(solver.use_graph),
                 "hierarchy_setup_s": setup_s,
                 "volume_change": volume_change(scene.mesh, positions),
                 "simulated_s": steps * scene.dt + warmup * scene.dt,

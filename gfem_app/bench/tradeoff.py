@@ -170,7 +170,7 @@ def bench_tradeoff(scene_name="hanging_sphere", resolution="5k", steps=40, confi
     dev = init(device)
     prepare_kernels(dev)
     scenario = build_scenario(scene_name, resolution, dev, steps, dt, depth, tool_radius)
-    meter = SolverExplicit(scenario.model, use_cuda_graph=False)  # evaluates the tool force for every run
+    meter = SolverExplicit(scenario.model, use_graph=False)  # evaluates the tool force for every run
     rest = scenario.model.mesh.vertices
     common = {"scene": scenario.scene.name, "resolution": str(resolution), "tet_count": scenario.model.tet_count,
               "node_count": scenario.model.node_count, "device": device_name(dev), "dt": scenario.dt, "steps": steps,

@@ -85,7 +85,7 @@ def bench_wrench(resolution="35k", grid="50/all", preset="paper", device=None, s
            "local_model_direct_ms_median": stat(direct_ms, np.median, 1e3),
            "stiffness_error_vs_direct_median": stat(errors, np.median), "stiffness_error_vs_direct_max": stat(errors, np.max),
            "reference_samples": len(errors),
-           "haptic_tick_us": 1e6 * tick, "cuda_graph": bool(solver.use_cuda_graph)}
+           "haptic_tick_us": 1e6 * tick, "graph": bool(solver.use_graph)}
     log(f"[gfem] block {model.tet_count} tets {grid}: pose->wrench {row['pose_to_wrench_ms_median']:.2f} ms "
         f"({row['wrench_rate_hz']:.0f} Hz), local model ({row['local_model_method']}) {_fmt(row['local_model_ms_median'], '.1f')} ms "
         f"({_fmt(row['local_model_iterations_median'], '.0f')} iterations; cold {_fmt(row['local_model_cold_ms_median'], '.1f')} ms, "

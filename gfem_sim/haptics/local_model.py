@@ -270,12 +270,12 @@ class LocalContactSolver:
         def vcycle(r, z):
             mg.precondition(self.solver.A, r, z, sweeps, coarse, smoother)
 
-        if not (model.device.is_cuda and mg.capturable):
+        if not (self.solver.use_graph and mg.capturable):  # replayed where the step is
             return cg, vcycle, tol, max_iterations
 
         def precondition(r, z):
-            # On cuda the V-cycle is a CUDA graph (on the H100 machine 4 ms per cycle launched
-            # kernel by kernel, 0.3 ms replayed), captured at its second use (the first one
+            # The V-cycle is a graph (a CUDA graph: on the H100 machine 4 ms per cycle launched
+            # kernel by kernel, 0.3 ms replayed; on the CPU a recorded launch list), captured at its second use (the first one
             # allocates its coarse CG and loads modules) and replayed while the arrays stay the
             # same: the Chebyshev smoother keeps its eigenvalue estimate on the device. A rebuilt
             # hierarchy (cracks) clears self.solver.graphs.

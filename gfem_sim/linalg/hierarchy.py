@@ -35,7 +35,7 @@ from scipy.spatial import cKDTree
 
 from gfem_sim.errors import SolverError
 
-__all__ = ["CLUSTERINGS", "DISTANCE_UNIT", "CoarseLevel", "Hierarchy", "build_hierarchy", "furthest_point_samples",
+__all__ = ["CLUSTERINGS", "DISTANCE_UNIT", "CoarseLevel", "Hierarchy", "build_hierarchy", "coarsest_count", "furthest_point_samples",
            "length_graph", "parse_grid", "rebuild_for_damage"]
 
 CLUSTERINGS = ("geodesic", "euclidean")
@@ -241,14 +241,25 @@ def _homogeneous(X: np.ndarray) -> np.ndarray:
     return np.hstack([(X - centre) / size, np.ones((X.shape[0], 1))])
 
 
-def build_hierarchy(mesh, fixed_mask: np.ndarray, pattern, grid: str, clustering: str = "geodesic") -> Hierarchy:
+def coarsest_count(counts: list[int], free_count: int, coarsening: float) -> list[int]:
+    """`counts` (fine-to-coarse) with the coarsest level capped at 1/`coarsening` of the unknowns
+    of the level below it (3 per free node, 12 per handle; at least one handle; 0: no cap)."""
+    if not coarsening or not counts:
+        return list(counts)
+    below = 3 * free_count if len(counts) == 1 else 12 * counts[-2]
+    return [*counts[:-1], max(1, min(counts[-1], int(below // (12 * coarsening))))]
+
+
+def build_hierarchy(mesh, fixed_mask: np.ndarray, pattern, grid: str, clustering: str = "geodesic",
+                    coarsening: float = 0.0) -> Hierarchy:
     """Sample handles, assign nodes, and precompute every gather map for `grid`.
 
     clustering: "geodesic" (the paper's) or "euclidean" (straight-line distances: a contrast that
         glues parts close in space together; see the module docstring).
+    coarsening: cap the coarsest level at 1/coarsening of the unknowns below it (`coarsest_count`).
     """
-    counts = parse_grid(grid, mesh.node_count)
     free = np.flatnonzero(~fixed_mask)
+    counts = coarsest_count(parse_grid(grid, mesh.node_count), free.shape[0], coarsening)
     if counts and counts[0] > free.shape[0]:
         raise SolverError(f"grid {grid!r}: {counts[0]} handles but only {free.shape[0]} free nodes")
     sample, nearest = _distances(clustering, length_graph(mesh), mesh.vertices)

@@ -50,6 +50,11 @@ class MultigridOptions:
         the preconditioner of CG on the fine level, iterated to this relative residual
         (`mg_pcg.MultigridPCG`; pre_sweeps sweeps before and after the coarse correction).
     max_iterations: cap on those CG iterations (with `tolerance`).
+    coarsening: the coarsest level holds at most 1/coarsening of the unknowns of the level
+        below it: its handle count is capped there (`hierarchy.build_hierarchy`; 0: the grid's
+        counts as given). On a small mesh the grid's 50 handles (600 unknowns) can hold more
+        unknowns than the mesh itself, and factoring them densely every Newton iteration costs
+        more than the rest of the step on the CPU (docs/node.md, "Real time on the CPU").
     """
 
     smoother: str = "jacobi"
@@ -62,6 +67,7 @@ class MultigridOptions:
     omega: float = 0.67
     tolerance: float | None = None
     max_iterations: int = 200
+    coarsening: float = 0.0
 
     def __post_init__(self):
         for name in ("pre_sweeps", "post_sweeps", "coarse_sweeps"):
@@ -75,6 +81,8 @@ class MultigridOptions:
             raise SolverError(f"multigrid tolerance is {self.tolerance}; it must be in (0, 1)")
         if self.max_iterations < 1:
             raise SolverError(f"multigrid max_iterations is {self.max_iterations}; it must be >= 1")
+        if not self.coarsening >= 0.0:
+            raise SolverError(f"multigrid coarsening is {self.coarsening}; it must be >= 0 (0: off)")
 
 
 #: The paper's setting (sec. 4.1): 3 fine Jacobi sweeps (l1-Jacobi, see smoothers.py), 20 CG
@@ -92,8 +100,10 @@ PCG = MultigridOptions(smoother="chebyshev", pre_sweeps=4, post_sweeps=4, coarse
 #: The default (issue 16): the same preconditioned CG, each linear solve only to 1e-2 of its
 #: residual: an inexact Newton step, whose accuracy Newton's own test sets (the preset's Newton
 #: settings: `solver_options.PRESET_NEWTON`). On the CPU at 5k tets it gives the errors of CG to
-#: 1e-4 with half the CG iterations (docs/tradeoff.md).
-ACCURATE = MultigridOptions(**{**PCG.__dict__, "tolerance": 1e-2})
+#: 1e-4 with half the CG iterations (docs/tradeoff.md). Its coarsest level keeps at most a
+#: quarter of the unknowns below it: below ~6k tets that caps the grid's 50 handles (Newton's
+#: test, not the coarse space, sets the accuracy; the step is 2-3x cheaper on the CPU there).
+ACCURATE = MultigridOptions(**{**PCG.__dict__, "tolerance": 1e-2, "coarsening": 4.0})
 PRESETS = {"accurate": ACCURATE, "paper": PAPER, "vcycle": VCYCLE, "pcg": PCG}
 
 

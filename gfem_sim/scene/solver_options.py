@@ -49,6 +49,8 @@ OPTIONS = {
     # CG preconditioned by the V-cycle to this relative residual (preset pcg: 1e-6), capped.
     "tolerance": Option(_MG, lambda v, where: fields.number(v, where, positive=True, maximum=0.5)),
     "max_iterations": Option(_MG, _integer(1)),
+    # The coarsest level keeps at most 1/coarsening of the unknowns below it (0: the grid's count).
+    "coarsening": Option(_MG, lambda v, where: fields.number(v, where, minimum=0.0)),
     "newton_iterations": Option(_NEWTON, _integer(1)),
     # Newton stops once max |dv| dt <= newton_tol times the body's size (at most newton_iterations).
     "newton_tol": Option(_NEWTON, lambda v, where: fields.number(v, where, positive=True)),

@@ -24,13 +24,18 @@ __all__ = ["Solver"]
 class Solver:
     """Base of the time integrators; subclasses implement `_step` (and may set `capturable`).
 
-    use_cuda_graph: on `cuda`, capture `_step` once per (states, control, dt) and replay it;
-    subclasses turn it off where a step needs the host (convergence tests, line searches).
+    use_graph: capture `_step` once per (states, control, dt) and replay it: a CUDA graph on
+    `cuda`; on `cpu` Warp's (1.19) recorded launch list, replayed in C++ with one Python call and
+    one release of the interpreter lock per step instead of one per launch (several hundred).
+    On the 2-core CPU that is 1.6x at 1k tets alone and 1.5-2.5x inside the node, where every
+    launch's re-taking of the lock queued behind the node's 1 kHz threads (docs/node.md, "Real
+    time on the CPU"). Subclasses turn it off where a step needs the host (convergence tests
+    on the host, line searches).
     """
 
     name = "solver"
 
-    def __init__(self, model, use_cuda_graph: bool = True):
+    def __init__(self, model, use_graph: bool = True):
         self.model = model
         n, device = model.node_count, model.device
         self.f_int = wp.zeros(n, dtype=wp.vec3d, device=device)
@@ -46,9 +51,9 @@ class Solver:
         self._damage = wp.zeros(model.edge_count, dtype=wp.int32, device=device)  # until a step sets it
         self._dm_inv = model.dm_inv  # the rest shape the elements see (plastic flow changes it per state)
         self.fracture = model.fracture
-        self.use_cuda_graph = bool(use_cuda_graph and device.is_cuda)
+        self.use_graph = bool(use_graph)
         self.graphs = {}
-        """Captured CUDA graphs of this solver's current operators (cleared when they change)."""
+        """Captured graphs of this solver's current operators (cleared when they change)."""
         self.graphs_pending = set()
         """Graph keys seen once, captured at their next use."""
         self.last_newton_iterations = 0
@@ -65,7 +70,7 @@ class Solver:
         self.notify_damage(state_in)
         state_out.damage_version = state_in.damage_version  # host-side bookkeeping, outside any graph
         self._friction_step = (state_out, float(dt)) if self.has_friction and control.friction else None
-        if not self.use_cuda_graph:
+        if not self.use_graph:
             self._step(state_in, state_out, control, dt)
             return
         key = (state_in.positions.ptr, state_out.positions.ptr, id(control), control.tool_count, control.spring_count > 0,

@@ -93,10 +93,10 @@ class SolverExplicit(Solver):
 
     name = "explicit"
 
-    def __init__(self, model, substeps: int = 1, use_cuda_graph: bool = True):
+    def __init__(self, model, substeps: int = 1, use_graph: bool = True):
         if int(substeps) != substeps or substeps < 1:
             raise SolverError(f"substeps is {substeps!r}; it must be an integer >= 1")
-        super().__init__(model, use_cuda_graph=use_cuda_graph)
+        super().__init__(model, use_graph=use_graph)
         self.substeps = int(substeps)
 
     def _step(self, state_in, state_out, control, dt):

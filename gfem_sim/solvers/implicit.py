@@ -66,13 +66,13 @@ class SolverImplicit(Solver):
         newton_tol: float | None = None,
         line_search: bool = False,
         project_hessian: bool = True,
-        use_cuda_graph: bool = True,
+        use_graph: bool = True,
     ):
         if newton_iterations < 1:
             raise SolverError(f"newton_iterations is {newton_iterations}; it must be >= 1")
         if project_hessian == "auto" and not line_search:
             raise SolverError("project_hessian='auto' needs line_search=True (it checks descent on the host)")
-        super().__init__(model, use_cuda_graph and linear_solver.capturable and not line_search)
+        super().__init__(model, use_graph and linear_solver.capturable and not line_search)
         # Newton's stop test on the device: [0] loop flag, [1] iterations of the last step.
         self._newton_on_device = newton_tol is not None and linear_solver.capturable and not line_search
         self._newton_ctl = wp.zeros(2, dtype=wp.int32, device=model.device)

@@ -38,7 +38,8 @@ class SolverGalerkinMG(SolverImplicit):
                  clustering: str = "geodesic", device_coarse: bool = True, **kwargs):
         options = PRESETS[options] if isinstance(options, str) else options
         self.options = options
-        self.base_hierarchy = self.hierarchy = build_hierarchy(model.mesh, model.fixed_mask, model.pattern, grid, clustering)
+        self.base_hierarchy = self.hierarchy = build_hierarchy(model.mesh, model.fixed_mask, model.pattern, grid, clustering,
+                                                               options.coarsening)
         self.split_handles = split_handles
         self.device_coarse = device_coarse
         self._damage_seen = 0
