@@ -124,8 +124,9 @@ class TeleopNode(Node):
         # the simulation sees all of it; a real device would just stream.
         waited = time.monotonic()
         # min_subscribers: e.g. 2 for a node whose renderer runs in its own process (both take the pose).
-        while (not all(pub.get_subscription_count() >= p["min_subscribers"] for pub in self.pose_pubs.values())
-               and time.monotonic() - waited < 10.0):
+        cuts = self.two_arm or p["motion"] == "cut"  # and the cut line's reader, whose first line must not be lost
+        while ((not all(pub.get_subscription_count() >= p["min_subscribers"] for pub in self.pose_pubs.values())
+                or (cuts and not self.cut_pub.get_subscription_count())) and time.monotonic() - waited < 10.0):
             if self._stop.wait(0.01):
                 return
         rate = FixedRate(p["rate_hz"])
@@ -137,17 +138,26 @@ class TeleopNode(Node):
             now = self.get_clock().now()
             t = 1e-9 * (now.nanoseconds - t0)
             if p["duration"] > 0 and t > p["duration"]:
+                self._send_cut(min(t, p["duration"]), now)  # a late last tick must not skip a due cut
                 break
             if self.two_arm:
                 self._two_arm(t, now)
-                continue
-            self.pose_pub.publish(adapt.pose_stamped_msg(position(p["motion"], t, **args), q, now.to_msg(), p["frame_id"]))
-            self.published += 1
-            if p["motion"] == "cut" and not self.cut_sent and t >= 0.5 * p["period"]:
-                line = cut_polyline(t, p["contact"], p["amplitude"], p["period"])
-                self.cut_pub.publish(adapt.polygon_stamped_msg(line, now.to_msg(), p["frame_id"]))
-                self.cut_sent = True
+            else:
+                self.pose_pub.publish(adapt.pose_stamped_msg(position(p["motion"], t, **args), q, now.to_msg(), p["frame_id"]))
+                self.published += 1
+            self._send_cut(t, now)
         self.done.set()
+
+    def _send_cut(self, t: float, now) -> None:
+        """The motion's cut line, once it is due (cut: half a period; two_arm: two periods, when
+        the blade has gone along the line)."""
+        p = self.p
+        if self.cut_sent or (self.two_arm and t < 2.0 * p["period"]) or (not self.two_arm and (p["motion"] != "cut" or t < 0.5 * p["period"])):
+            return
+        line = (two_arm_cut_polyline(p["contact"], p["amplitude"]) if self.two_arm
+                else cut_polyline(t, p["contact"], p["amplitude"], p["period"]))
+        self.cut_pub.publish(adapt.polygon_stamped_msg(line, now.to_msg(), p["frame_id"]))
+        self.cut_sent = True
 
     def _two_arm(self, t: float, now) -> None:
         p = self.p
@@ -160,9 +170,6 @@ class TeleopNode(Node):
         self.jaw_pub.publish(adapt.jaw_state_msg(jaw, stamp, f"{grasper}_jaw"))
         self.pose_pubs[blade].publish(adapt.pose_stamped_msg(*arms["blade"], stamp, p["frame_id"]))
         self.published += 1
-        if not self.cut_sent and t >= 2.0 * p["period"]:  # the blade has gone along the line
-            self.cut_pub.publish(adapt.polygon_stamped_msg(two_arm_cut_polyline(p["contact"], p["amplitude"]), stamp, p["frame_id"]))
-            self.cut_sent = True
 
 
 def main(args=None):

@@ -185,7 +185,8 @@ def test_diagnostics_counters_restart_on_reset(ros, gfem):
     dev = Device(ros, depth=0.0)
     try:
         assert gfem.set_parameters([Parameter("rate_hz", value=2000.0)])[0].successful
-        wait_for(lambda: gfem.diagnostics()["deadline_misses"] > 30, 60, "deadline misses at 2000 Hz")
+        # Well over the ~50 steps of the second after the reset (the step itself keeps up with 50 Hz now).
+        wait_for(lambda: gfem.diagnostics()["deadline_misses"] > 30 and gfem.sim.steps > 150, 60, "deadline misses at 2000 Hz")
         assert gfem.set_parameters([Parameter("rate_hz", value=50.0)])[0].successful
         before = gfem.diagnostics()
         client = dev.node.create_client(Trigger, "gfem/reset")

@@ -211,6 +211,7 @@ def test_node_never_renders_a_diverged_step(ros, tmp_path):
     try:
         wait_for(lambda: node.stats["rollbacks"] > 0, 60, "a rollback")
         time.sleep(1.0)
+        wait_for(lambda: len(dev.wrenches) > 100, 30, "the device's wrenches")  # the renderer may discover it after the rollback
         forces = np.array([adapt.wrench_from_msg(m)[0] for _, m in dev.wrenches])
         assert np.all(np.isfinite(forces)) and np.linalg.norm(forces, axis=1).max() <= node.params["max_force"] + 1e-9
         assert node.diagnostics()["unrecovered_steps"] == 0
