@@ -76,6 +76,7 @@ class TeleopNode(Node):
         self.max_force = 0.0
         self.published = 0
         self.cut_sent = False
+        self.priority = "normal"  # what main's raise_priority got
         self.done = threading.Event()
         self._stop = threading.Event()
         self._thread = None
@@ -115,7 +116,7 @@ class TeleopNode(Node):
             "non_finite_wrenches": int(np.sum(~np.isfinite(np.array(self.wrench_forces, float).reshape(-1, 3)).any(axis=1))),
             "max_force_n": self.max_force,
             "cut_sent": self.cut_sent,
-            "priority": getattr(self, "priority", "normal"),
+            "priority": self.priority,
         }
 
     def _loop(self) -> None:
@@ -150,9 +151,10 @@ class TeleopNode(Node):
 
     def _send_cut(self, t: float, now) -> None:
         """The motion's cut line, once it is due (cut: half a period; two_arm: two periods, when
-        the blade has gone along the line)."""
+        the blade has gone along the line); other motions send none."""
         p = self.p
-        if self.cut_sent or (self.two_arm and t < 2.0 * p["period"]) or (not self.two_arm and (p["motion"] != "cut" or t < 0.5 * p["period"])):
+        due = 2.0 * p["period"] if self.two_arm else 0.5 * p["period"] if p["motion"] == "cut" else None
+        if self.cut_sent or due is None or t < due:
             return
         line = (two_arm_cut_polyline(p["contact"], p["amplitude"]) if self.two_arm
                 else cut_polyline(t, p["contact"], p["amplitude"], p["period"]))
