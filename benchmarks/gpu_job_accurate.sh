@@ -12,6 +12,12 @@
 #   f   160k rows and `gfem bench interactive` at 35k
 #   g   e and f's essentials in one call (about 8 min)
 #   h   g without the interactive step, shorter (about 5 min)
+#   s1  a session's first call (<= 10 min, most important first): cuda tests, one-step rows at 35k,
+#       the 160k hanging sphere against PCG and VBD, the interactive step at 35k, free fall at
+#       35k, one-step rows at 160k
+#   s2  its second (<= 10 min): the interactive step at 160k, trajectory charts at 35k (block
+#       press, cantilever), the node's step by phase, the instruments' cost, the coarse Cholesky
+#   s3  what is left if time is (<= 4 min): VBD at 35k, the CUDA-vs-CPU tests
 set -u
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-out}
@@ -103,5 +109,46 @@ case "$PART" in
     timeout 150 python3 -m gfem_app.bench tradeoff --scene hanging_sphere --resolution 160k --steps 12 --reference mg_pcg_converged \
       --configs mg,mg_accurate,pcg50,pcg200$VBD --device cuda --out "$OUT/tradeoff_hanging_sphere_160k_gpu.json" \
       --markdown "$OUT/tradeoff_hanging_sphere_160k_gpu.md" 2>&1 | quiet | tail -n 9
+    ;;
+  s1)  # most important first: a call cut short by the device budget keeps what ran
+    GFEM_TEST_DEVICE=cuda timeout 100 python3 -m pytest -q -p no:cacheprovider tests/test_device_solve.py \
+      tests/test_default_solver.py 2>&1 | quiet | tail -n 25 | tee "$OUT/pytest_cuda.txt"
+    timeout 110 python3 -m gfem_app.bench onestep --scenes hanging_sphere,block --resolution 35k \
+      --configs mg,mg_accurate,mg_pcg2,mg_pcg4_newton4,pcg50,pcg200 --steps 10 --reference mg_pcg_converged \
+      --device cuda --out "$OUT/onestep_35k_gpu.json" --markdown "$OUT/onestep_35k_gpu.md" 2>&1 | quiet | tail -n 16
+    timeout 170 python3 -m gfem_app.bench tradeoff --scene hanging_sphere --resolution 160k --steps 20 --reference mg_pcg_converged \
+      --configs mg,mg_accurate,pcg50,pcg200$VBD --device cuda --out "$OUT/tradeoff_hanging_sphere_160k_gpu.json" \
+      --csv "$OUT/tradeoff_hanging_sphere_160k_gpu.csv" --png "$OUT/tradeoff_hanging_sphere_160k_gpu.png" \
+      --markdown "$OUT/tradeoff_hanging_sphere_160k_gpu.md" 2>&1 | quiet | tail -n 9
+    timeout 100 python3 -m gfem_app.bench interactive --scenarios palpate,cut,tear --resolution 35k --device cuda \
+      --out "$OUT/interactive_35k_gpu.json" --markdown "$OUT/interactive_35k_gpu.md" --png "$OUT/interactive_35k_gpu.png" 2>&1 | quiet | tail -n 8
+    timeout 60 python3 -m benchmarks.free_fall --cells 18 --device cuda --out "$OUT/free_fall_35k_gpu.json" 2>&1 | quiet | tail -n 12
+    timeout 130 python3 -m gfem_app.bench onestep --scenes hanging_sphere --resolution 160k \
+      --configs mg,mg_accurate,pcg50,pcg200 --steps 10 --reference mg_pcg_converged \
+      --device cuda --out "$OUT/onestep_160k_gpu.json" --markdown "$OUT/onestep_160k_gpu.md" 2>&1 | quiet | tail -n 8
+    ;;
+  s2)
+    timeout 100 python3 -m gfem_app.bench interactive --scenarios palpate,cut,tear --resolution 160k --device cuda \
+      --out "$OUT/interactive_160k_gpu.json" --markdown "$OUT/interactive_160k_gpu.md" --png "$OUT/interactive_160k_gpu.png" 2>&1 | quiet | tail -n 8
+    for scene in block cantilever; do
+      timeout 70 python3 -m gfem_app.bench tradeoff --scene $scene --resolution 35k --steps 20 --reference mg_pcg_converged \
+        --configs mg,mg_accurate,pcg50,pcg200 --device cuda --out "$OUT/tradeoff_${scene}_35k_gpu.json" \
+        --csv "$OUT/tradeoff_${scene}_35k_gpu.csv" --png "$OUT/tradeoff_${scene}_35k_gpu.png" \
+        --markdown "$OUT/tradeoff_${scene}_35k_gpu.md" 2>&1 | quiet | tail -n 8
+    done
+    for res in 35k 160k; do
+      timeout 40 python3 -m benchmarks.profile_node_step --device cuda --resolution $res --out "$OUT/node_step_${res}_gpu.json" 2>&1 | quiet | tail -n 3
+    done
+    timeout 45 python3 -m benchmarks.instrument_cost --resolution 35k --device cuda --steps 40 --rounds 1 --out "$OUT/instrument_cost_35k_gpu.json" 2>&1 | quiet | tail -n 8
+    timeout 25 python3 -m benchmarks.dense_cholesky --device cuda --counts 50,200,600 --out "$OUT/dense_cholesky_gpu.json" 2>&1 | quiet | tail -n 6
+    GFEM_TEST_DEVICE=cuda timeout 100 python3 -m pytest -q -p no:cacheprovider tests/test_mg_pcg.py 2>&1 | quiet | tail -n 10 | tee "$OUT/pytest_cuda_mg_pcg.txt"
+    ;;
+  s3)
+    [ -n "$VBD" ] && timeout 100 python3 -m gfem_app.bench tradeoff --scene hanging_sphere --resolution 35k --steps 20 \
+      --reference mg_pcg_converged --configs mg,mg_accurate,pcg50,pcg200$VBD --device cuda --out "$OUT/tradeoff_hanging_sphere_35k_gpu.json" \
+      --csv "$OUT/tradeoff_hanging_sphere_35k_gpu.csv" --png "$OUT/tradeoff_hanging_sphere_35k_gpu.png" \
+      --markdown "$OUT/tradeoff_hanging_sphere_35k_gpu.md" 2>&1 | quiet | tail -n 8
+    timeout 120 python3 -m pytest -q -p no:cacheprovider tests/test_solver.py tests/test_contact.py -k cuda 2>&1 \
+      | quiet | tail -n 15 | tee "$OUT/pytest_cuda_vs_cpu.txt"
     ;;
 esac

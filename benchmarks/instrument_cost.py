@@ -3,7 +3,7 @@ without them, on the same scene, solver and motion.
 
     python -m benchmarks.instrument_cost --resolution 5k --out docs/results/instrument_cost_cpu.json
 
-Configurations (block scene, the node's default solver: multigrid, 2 Newton iterations, dt 20 ms,
+Configurations (block scene, the node's default solver: the scene's, preset accurate, dt 20 ms,
 a fresh local contact model every step, as the node runs):
   sphere mu 0        the `drag` motion (5 mm sphere 3 mm in, sliding): the one-tool baseline
   sphere mu 0.3      the same with friction
@@ -48,7 +48,7 @@ def _instruments(scene, config):
 
 
 def run(scene, device, config, steps, dt):
-    sim = Simulation(scene, device, instruments=_instruments(scene, config), solver_overrides={"newton_iterations": 2}, dt=dt)
+    sim = Simulation(scene, device, instruments=_instruments(scene, config), dt=dt)
     step_ms, local_ms, cpu_ms = [], [], []
     for k in range(steps):
         t = (k + 1) * dt

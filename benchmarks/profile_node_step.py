@@ -4,7 +4,7 @@
 
 The scripted device's `palpate` motion (a 5 mm sphere 3 mm into the `block` scene's top face and
 out, over 2 s at the node's dt of 20 ms) drives a `Simulation` built as `gfem_node` builds it
-(2 Newton iterations, contact ramp 0.5 h, contact stiffness refreshed every step). Each phase of
+(the scene's solver, preset accurate, contact ramp 0.5 h, contact stiffness refreshed every step). Each phase of
 the step is timed with the device synchronised before and after it (so the phases add up to the
 step; on `cuda` the synchronisations cost a few microseconds each): the solver's step, the
 divergence check, the linear residual, the contact wrench, the local contact model (the haptic
@@ -53,12 +53,12 @@ def _timed(phases, name, fn, device, only_within=None, not_within=None):
     return call
 
 
-def profile(resolution="35k", device=None, dt=0.02, duration=2.0, newton_iterations=2, warmup=3, log=print):
+def profile(resolution="35k", device=None, dt=0.02, duration=2.0, newton_iterations=0, warmup=3, log=print):
     dev = gfem_sim.init(device)
     prepare_kernels(dev)
     scene = gfem_sim.load_scene("block", resolution=resolution)
     sim = Simulation(scene, dev, tool=device_tool(scene, "sphere", 0.005, 0.5),
-                     solver_overrides={"newton_iterations": newton_iterations}, dt=dt)
+                     solver_overrides={"newton_iterations": newton_iterations or None}, dt=dt)
     phases = {}
     solver = sim.solver
     solver.step = _timed(phases, "solve", solver.step, dev)
@@ -104,7 +104,7 @@ def profile(resolution="35k", device=None, dt=0.02, duration=2.0, newton_iterati
                 "step_ms_p90": float(np.percentile([r["step_ms"] for r in selected], 90))}
 
     result = {"scene": "block", "tet_count": sim.model.tet_count, "device": device_name(dev), "dt": dt,
-              "newton_iterations": newton_iterations, "grid": solver.hierarchy.grid,
+              "newton_iterations": getattr(solver, "newton_iterations", None), "grid": solver.hierarchy.grid,
               "graph": bool(getattr(solver, "use_graph", False)),
               "in_contact": summary([r for r in rows if r["in_contact"]]),
               "out_of_contact": summary([r for r in rows if not r["in_contact"]]), "steps": rows}
@@ -127,7 +127,7 @@ def main(argv=None) -> int:
     ap.add_argument("--resolution", default="35k", help="5k, 35k, 160k or a tet count")
     ap.add_argument("--device", default=None, help="cpu or cuda (default: cuda if available)")
     ap.add_argument("--duration", type=float, default=2.0, help="[s] of the palpation (one press and release)")
-    ap.add_argument("--newton-iterations", type=int, default=2)
+    ap.add_argument("--newton-iterations", type=int, default=0, help="at most per step (0: the scene's, as the node)")
     ap.add_argument("--out", help="write the JSON here")
     args = ap.parse_args(argv)
     resolution = int(args.resolution) if args.resolution.isdigit() else args.resolution

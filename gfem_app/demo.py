@@ -47,10 +47,7 @@ def run_demo(duration: float = 6.0, motion: str = "palpate", scene: str = "block
         teleop = subprocess.run(
             [sys.executable, "-m", "gfem_ros.teleop", "--ros-args", "-p", f"motion:={motion}",
              "-p", "contact:=[" + ", ".join(f"{c:.6f}" for c in contact) + "]",
-             "-p", f"duration:={float(duration)}", "-p", "summary:=true",
-             # The motion starts once every reader of the pose has matched: the node and, where it
-             # renders in a process, its renderer (otherwise the first ~1 s of poses gets no wrench).
-             "-p", f"min_subscribers:={2 if node.haptic_process is not None else 1}"],
+             "-p", f"duration:={float(duration)}", "-p", "summary:=true"],
             capture_output=True, text=True, timeout=duration + 60,
         )
         if teleop.returncode != 0:

@@ -8,20 +8,26 @@ Each instrument `<name>` of the node's `instruments` parameter has (relative nam
     pub <name>/contact_wrench   WrenchStamped in <name>_frame, from its own renderer
     pub <name>/local_model      Float64MultiArray (msg_adapters.local_model): each step's model
 
-Poses pass the node's pose gate (one per instrument: each device has its own history); a
-refused pose or jaw angle is dropped, counted and logged. The renderer (`haptic_renderer`)
-renders the force at the instrument's latest pose from its own local contact model, stamped
-with that pose's stamp: a child process of its own (`process`, gfem_ros.haptics, the default),
-a thread of the node (`thread`), or none (`remote`: gfem_haptics beside the device renders
-<name>/local_model).
+Poses pass the instrument's pose gate (each device has its own history); a refused pose or jaw
+angle is dropped, counted and logged. The renderer (`haptic_renderer`) renders the force at the
+instrument's latest pose from its own local contact model, stamped with that pose's stamp:
+  process  a child process of its own (gfem_ros.haptics, the default). It alone reads the 1 kHz
+           pose stream and its gate is the instrument's: the node's executor takes no pose.
+           Each step takes the child's latest accepted pose from shared memory (and puts it on
+           /tf); the child's counts become the node's, and while the node records, the child
+           logs every pose it received for the session.
+  thread   a thread of the node; the node subscribes to the pose and gates it
+  remote   none (gfem_haptics beside the device renders <name>/local_model); the node
+           subscribes to the pose and gates it
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 import threading
 import time
 
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 import numpy as np
 from sensor_msgs.msg import JointState
@@ -37,6 +43,17 @@ import msg_adapters as adapt
 
 __all__ = ["InstrumentIO"]
 
+_POSE_COUNTS = ("poses_received", "poses_rejected", "poses_too_old", "pose_resettles")
+"""The node's pose counters that the renderer process keeps (haptic_renderer: process)."""
+
+
+@dataclass(eq=False)  # hashed by identity: the recorder maps endpoints to its channels
+class Topic:
+    """A topic the node records but does not subscribe to (the renderer process reads it)."""
+    topic_name: str
+    msg_type: type
+    qos_profile: object
+
 
 class InstrumentIO:
     """The topics, pose gate and haptic loop of one instrument of `node` (a GfemNode)."""
@@ -47,11 +64,14 @@ class InstrumentIO:
         self.haptic = HapticModel(max_force=node.params["max_force"])
         self.haptic_lock = threading.Lock()
         self.pose_lock = threading.Lock()
-        self.pose = None  # (position, quaternion, stamp msg, arrival monotonic, sequence) in scene units
+        self.pose = None  # the latest accepted: (position, quaternion, stamp msg, arrival monotonic, sequence), scene units
         self._seq = 0
         self.gate = node.make_pose_gate()
         self.rate = FixedRate(node.params["haptic_rate_hz"])
-        self.pose_sub = node.create_subscription(PoseStamped, f"{name}/measured_cp", self._on_pose, POSE_QOS)
+        if node.params["haptic_renderer"] == "process":  # the child takes the pose stream (see the module)
+            self.pose_sub = Topic(node.resolve_topic_name(f"{name}/measured_cp"), PoseStamped, POSE_QOS)
+        else:
+            self.pose_sub = node.create_subscription(PoseStamped, f"{name}/measured_cp", self._on_pose, POSE_QOS)
         self.jaw_sub = None
         if self.instrument.grasper:
             self.jaw_sub = node.create_subscription(JointState, f"{name}/jaw/measured_js", self._on_jaw, JAW_QOS)
@@ -59,6 +79,7 @@ class InstrumentIO:
         self.model_pub = node.create_publisher(LOCAL_MODEL.type, f"{name}/local_model", LOCAL_MODEL.qos)
         self.process = None  # its HapticProcess (haptic_renderer: process), made by make_renderer
         self._renderer_pose_count = 0
+        self._counted = dict.fromkeys(_POSE_COUNTS, 0)  # the renderer's pose counts added to node.stats
 
     @property
     def endpoints(self) -> list:
@@ -111,14 +132,23 @@ class InstrumentIO:
         node = self.node
         if node.params["haptic_renderer"] != "process":
             return
-        record = (lambda data, ns: node.record(self.wrench_pub, data)) if node.recorder is not None else None
+        recording = node.recorder is not None
+        record = (lambda data, ns: node.record(self.wrench_pub, data)) if recording else None
+        record_pose = (lambda data, ns: node.record(self.pose_sub, data)) if recording else None
         # The default instrument's renderer node is <node>_haptics, as with one tool.
         name = f"{node.get_name()}_haptics" if self.name == "tool" else f"{node.get_name()}_{self.name}_haptics"
         self.process = HapticProcess(name, node.get_namespace(), self.pose_sub.topic_name, self.wrench_pub.topic_name,
-                                     self._settings(), lambda msg: node.publish(self.wrench_pub, msg), node.get_logger(), record)
+                                     self._settings(), lambda msg: node.publish(self.wrench_pub, msg), node.get_logger(), record,
+                                     record_pose, self._take_counts)
 
     def _settings(self) -> dict:
-        return {**renderer_settings(self.node.params, self.node.bounds), "tool_frame": self.frame}
+        return {**renderer_settings(self.node.params, self.node.bounds), "tool_frame": self.frame, "instrument": self.name}
+
+    def _take_counts(self, counts: dict) -> None:
+        """The renderer's pose counts (totals over its restarts) into the node's (watcher thread)."""
+        for k in _POSE_COUNTS:
+            self.node.stats[k] += counts[k] - self._counted[k]
+            self._counted[k] = counts[k]
 
     def start_renderer(self) -> None:
         if self.process is not None:
@@ -142,14 +172,19 @@ class InstrumentIO:
 
     # -- simulation thread -----------------------------------------------------------------------
     def take_renderer_pose(self) -> None:
-        """The renderer process takes every device pose: the step uses its latest one, should
-        the node's executor (busy beside the simulation) not have taken it yet."""
+        """The step's pose: the latest the renderer process accepted (a new one is also put on
+        /tf, at the step rate)."""
         if self.process is None:
             return
         latest = self.process.latest_pose()
         if latest is not None and latest[2] != self._renderer_pose_count:
-            self._renderer_pose_count = latest[2]
-            self.node.sim.set_tool_pose(latest[0], latest[1], self.name)
+            position, quaternion, count, (sec, nanosec) = latest
+            self._renderer_pose_count = count
+            stamp = Time(sec=sec, nanosec=nanosec)
+            self.node.sim.set_tool_pose(position, quaternion, self.name)
+            self.node.record_frame(self.frame, position, quaternion, stamp)
+            with self.pose_lock:
+                self.pose = (position, quaternion, stamp, None, count)  # no arrival time: the child measures latency
 
     def hand_over(self, model, valid: bool) -> None:
         """A step's local contact model to the renderer (a diverged step's, `valid` False, is

@@ -18,8 +18,8 @@ The motions (gfem_sim/motions.py) are written relative to a contact point on the
            traced line on `cut_line` (gfem_sim/motions.py: two_arm). For a node started with
            instruments:=[grasper, blade], grasper_shape:=grasper, blade_shape:=blade.
 
-It starts once `min_subscribers` subscribers take the pose (2 for a node whose renderer runs in
-its own process), at `priority` (normal, nice, fifo: gfem_ros.realtime); `summary:=true` prints
+It starts once `min_subscribers` subscribers take the pose (default 1: the node's renderer
+process, or the node itself with another renderer), at `priority` (normal, nice, fifo: gfem_ros.realtime); `summary:=true` prints
 what it got as JSON, `trace:=FILE` writes every wrench (arrival, age, pose stamp, force).
 """
 
@@ -124,7 +124,7 @@ class TeleopNode(Node):
         # A scripted motion starts once someone listens (discovery takes up to a few seconds), so
         # the simulation sees all of it; a real device would just stream.
         waited = time.monotonic()
-        # min_subscribers: e.g. 2 for a node whose renderer runs in its own process (both take the pose).
+        # min_subscribers: e.g. 2 where something beside the node's renderer takes the pose too.
         cuts = self.two_arm or p["motion"] == "cut"  # and the cut line's reader, whose first line must not be lost
         while ((not all(pub.get_subscription_count() >= p["min_subscribers"] for pub in self.pose_pubs.values())
                 or (cuts and not self.cut_pub.get_subscription_count())) and time.monotonic() - waited < 10.0):

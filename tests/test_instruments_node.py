@@ -155,11 +155,9 @@ def test_teleop_two_arm_motion_drives_a_grasper_and_a_blade(ros):
 
     node, spinner = start_node(ros, instruments=["grasper", "blade"], grasper_shape="grasper", grasper_radius=0.002,
                                grasper_friction=0.8, blade_shape="blade", blade_radius=0.0005, marker_hz=0.0)
-    # The motion lasts 1.2 s: it starts once each arm's renderer process reads the pose too (it may
-    # match the device a second after the node does, and its arm would then get no wrench).
+    # The motion lasts 1.2 s: it starts once each arm's pose reader (its renderer process) matched.
     teleop = TeleopNode(parameter_overrides=[Parameter("motion", value="two_arm"), Parameter("period", value=0.5),
-                                             Parameter("duration", value=1.2), Parameter("rate_hz", value=500.0),
-                                             Parameter("min_subscribers", value=2 if node.haptic_process is not None else 1)])
+                                             Parameter("duration", value=1.2), Parameter("rate_hz", value=500.0)])
     teleop_spin = Spinner(teleop)
     try:
         teleop.start()

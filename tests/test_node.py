@@ -44,6 +44,19 @@ def wait_for(predicate, timeout, what):
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
+def send_until_counted(dev, msg, stats, counter, timeout=10.0):
+    """Publish `msg` every 0.2 s until `stats[counter]` grows: a best-effort reader (the renderer
+    process, which takes the pose stream) may drop messages sent just after discovery."""
+    before = stats[counter]
+
+    def counted():
+        dev.pose_pub.publish(msg)
+        time.sleep(0.2)  # depth 1: one at a time
+        return stats[counter] > before
+
+    wait_for(counted, timeout, f"{counter} to count a pose")
+
+
 def start_node(ros, **params):
     """A GfemNode on the SCENE set-up (plus `params`), started and spinning: (node, spinner)."""
     from rclpy.parameter import Parameter
@@ -226,11 +239,10 @@ def test_no_wrench_before_the_first_accepted_pose_and_old_poses_are_refused(ros,
         clock = dev.node.get_clock()
         age = 2.0 * gfem.params["max_stamp_age"]
         old = adapt.pose_stamped_msg([0.0, 0.0, 0.005], [0.0, 0.0, 0.0, 1.0], _seconds(clock.now().to_msg()) - age, "world")
-        dev.pose_pub.publish(old)
-        wait_for(lambda: gfem.stats["poses_too_old"] == 1, 10, "the old pose refused")
+        send_until_counted(dev, old, gfem.stats, "poses_too_old")
         time.sleep(0.5)
         d = gfem.diagnostics()
-        assert d["poses_too_old"] == 1 and d["poses_rejected"] == 1 and d["poses_received"] == 0, d
+        assert d["poses_too_old"] >= 1 and d["poses_rejected"] == d["poses_too_old"] and d["poses_received"] == 0, d
         assert not dev.wrenches, "a wrench answering a refused pose"
         started = _seconds(clock.now().to_msg())
         dev.streaming.set()
@@ -254,10 +266,9 @@ def test_bad_inputs_are_rejected_and_the_node_keeps_running(ros, gfem):
         zero_q = PoseStamped()
         zero_q.pose.orientation.w = 0.0  # quaternion (0, 0, 0, 0); the message default is w = 1
         for msg in (bad, zero_q):
-            dev.pose_pub.publish(msg)
-            time.sleep(0.2)
+            send_until_counted(dev, msg, gfem.stats, "poses_rejected")
         dev.cut_pub.publish(adapt.polygon_stamped_msg(np.zeros((1, 3)), 0.0, "world"))  # one point
-        wait_for(lambda: gfem.stats["poses_rejected"] >= 2 and gfem.stats["cuts_rejected"] >= 1, 20, f"rejections {gfem.stats}")
+        wait_for(lambda: gfem.stats["cuts_rejected"] >= 1, 20, "the cut line's rejection")
         # Parameters: ranges and read-only flags by rclpy, vectors and choices by the node.
         results = gfem.set_parameters([Parameter("rate_hz", value=1.0e6)])
         assert not results[0].successful

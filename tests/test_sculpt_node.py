@@ -89,8 +89,11 @@ def test_brush_mode_drags_the_surface_and_the_wrench_pulls_back(ros):
                 client.pose_pub.publish(adapt.pose_stamped_msg(position, [0.0, 0.0, 0.0, 1.0], client.get_clock().now().to_msg(), "world"))
                 time.sleep(0.005)
 
-        stream(start, 1.0)
-        wait_for(lambda: gfem.sim.attachments.grab is not None, 20, "the brush grabbing the surface")
+        def grabbed():  # streamed until then: the pose's reader (the renderer process) matches in a second or so
+            stream(start, 0.1)
+            return gfem.sim.attachments.grab is not None
+
+        wait_for(grabbed, 20, "the brush grabbing the surface")
         for k in range(1, 21):  # pull up 4 mm in 0.2 mm moves (each within the pose jump limit)
             stream(start + [0.0, 0.0, 0.0002 * k], 0.05)
         stream(start + [0.0, 0.0, 0.004], 1.0)
@@ -172,6 +175,14 @@ def test_a_session_with_anchors_and_the_brush_replays_exactly(ros, tmp_path):
         wait_for(lambda: 1 in gfem.sim.attachments.anchors, 20, "anchor 1")
         assert gfem.set_parameters([Parameter("tool_mode", value="brush")])[0].successful
         top = gfem.sim.model.mesh.vertices[:, 2].max()
+
+        def received():  # the pose's reader (the renderer process) may match a second after the anchor's
+            z = top + gfem.sim.tool.radius - 0.004
+            client.pose_pub.publish(adapt.pose_stamped_msg([0.0, 0.0, z], [0.0, 0.0, 0.0, 1.0], client.get_clock().now().to_msg(), "world"))
+            time.sleep(0.005)
+            return gfem.stats["poses_received"] > 0
+
+        wait_for(received, 20, "the first pose taken")
         first = gfem.sim.steps
         deadline = time.monotonic() + 120
         while gfem.sim.steps < first + 40 and time.monotonic() < deadline:  # press in, then pull up 3 mm

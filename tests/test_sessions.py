@@ -46,13 +46,17 @@ def test_node_records_what_it_publishes(ros, tmp_path):
     for topic in ("/tool/measured_cp", "/tool/contact_wrench", "/surface_mesh", "/surface_points", "/diagnostics",
                   "/gfem/step/tool_pose", "/gfem/step/wrench", "/tf"):
         assert decoded.get(topic), f"{topic} not recorded"
-    # /tf: world -> tool at each accepted pose, stamped with the pose (decoded from the stored schema).
+    # /tf: world -> tool at each step that took a new accepted pose (the renderer process takes the
+    # 1 kHz stream; the step takes its latest), stamped with that pose (decoded from the stored schema).
     pose_stamps = {(m.header.stamp.sec, m.header.stamp.nanosec) for _, m in decoded["/tool/measured_cp"]}
     for _, tf in decoded["/tf"]:
         (t,) = tf.transforms
         assert (t.header.frame_id, t.child_frame_id) == ("world", "tool") and (t.header.stamp.sec, t.header.stamp.nanosec) in pose_stamps
         assert [t.transform.translation.x, t.transform.translation.y, t.transform.translation.z] == [0.0, 0.0, 0.003]
-    assert len(decoded["/tf"]) == node.stats["poses_received"]
+    assert 0 < len(decoded["/tf"]) <= min(node.stats["poses_received"], node.sim.steps), (len(decoded["/tf"]), node.stats)
+    assert len({(t.transforms[0].header.stamp.sec, t.transforms[0].header.stamp.nanosec) for _, t in decoded["/tf"]}) == len(decoded["/tf"])
+    # Every pose the renderer received is recorded (it accepted them all: the same pose each time).
+    assert len(decoded["/tool/measured_cp"]) == node.stats["poses_received"] and node.stats["poses_rejected"] == 0
     # Received bytes are the recorded bytes (our CDR has zeroed padding, so exact equality holds).
     recorded_points = {data for data, _ in decoded["/surface_points"]}
     assert all(bytes(p) in recorded_points for p in dev.points)

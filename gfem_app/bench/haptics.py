@@ -136,9 +136,8 @@ def run_case(renderer: str, condition: str, duration: float, depth: float, settl
         log(f"[gfem] bench haptics: {renderer} renderer, {condition}: the device presses {1e3 * depth:g} mm for {duration:g} s")
         device = subprocess.run([sys.executable, "-m", "gfem_ros.teleop", "--ros-args", "-p", "motion:=press",
                                  "-p", f"depth:={depth}", "-p", f"duration:={duration}", "-p", "summary:=true",
-                                 "-p", f"trace:={trace_path}", "-p", f"priority:={device_priority}",
-                                 # the node and its renderer process both take the pose: start once both are matched
-                                 "-p", f"min_subscribers:={2 if renderer == 'process' else 1}"], env=env, capture_output=True, text=True, timeout=duration + 60)
+                                 "-p", f"trace:={trace_path}", "-p", f"priority:={device_priority}"],
+                                env=env, capture_output=True, text=True, timeout=duration + 60)
         if device.returncode != 0:
             raise RuntimeError(f"gfem_teleop failed: {device.stderr[-2000:]}")
         after = _wait_for_diagnostics(env, node, 10.0)

@@ -1,8 +1,8 @@
 """The renderer as the node's child process: `python -m gfem_ros.haptics.child` (started by
 gfem_ros.haptics.process, not by hand).
 
-Its own interpreter and ROS context: it subscribes to the device pose itself and publishes the
-wrench, reading the local contact model and its settings from the node's shared memory
+Its own interpreter and ROS context: it is the one subscriber to the device pose (its pose gate
+is the instrument's; the node steps with the latest pose it accepted) and publishes the wrench, reading the local contact model and its settings from the node's shared memory
 (gfem_ros.haptics.shared) before each render, and writing its status there. It watches its
 parent every tick: when the node dies (it is re-parented) or asks it to stop (SIGTERM, SIGINT),
 the force fades to zero over the fade time, the loss is reported on /diagnostics, and it exits.
@@ -66,7 +66,8 @@ def main(argv=None) -> int:
             got = channel.read_settings()
         settings, settings_seq = got
         log = channel.wrenches.append if settings.get("log_wrenches") else None
-        renderer = HapticRenderer(args.name, settings, args.pose, args.wrench, args.namespace, log_wrench=log)
+        log_pose = channel.poses.append if settings.get("log_wrenches") else None  # the node records both
+        renderer = HapticRenderer(args.name, settings, args.pose, args.wrench, args.namespace, log_wrench=log, log_pose=log_pose)
         asked = settings.get("haptic_priority", "normal")
         renderer.priority = raise_priority(asked)  # after the middleware's threads exist: theirs too
         if asked != "normal" and renderer.priority.startswith("normal"):
@@ -108,7 +109,7 @@ def main(argv=None) -> int:
             channel.write_status(s)
 
         renderer.write_status = write_status
-        renderer.on_pose = lambda p, q, stamp, count: channel.pose.write([*p, *q, stamp, count])
+        renderer.on_pose = lambda p, q, stamp, count: channel.pose.write([*p, *q, stamp.sec, stamp.nanosec, count])
         renderer.run(keep_going, poll)
         write_status()
         renderer.publish_diagnostics()

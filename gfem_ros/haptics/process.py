@@ -3,7 +3,8 @@
 The child (gfem_ros.haptics.child) runs in its own session (a Ctrl-C in the terminal reaches the
 node, which then stops the child so that the force fades out) and gets the node's pid to watch.
 A watcher thread of the node, every `WATCH_PERIOD`:
-  * drains the child's wrench log into `record` (the session records what the device got);
+  * drains the child's pose and wrench logs into `record_pose` and `record` (the session
+    records what the device sent and got), and reports the child's counts to `on_counts`;
   * notices a child that exited, or stopped ticking for `HANG_TIME` (then kills it): the crash
     is logged and counted for /diagnostics, the node publishes the last wrench the child sent
     fading to zero over the fade time (the device never holds a stale force), and a new child
@@ -27,7 +28,11 @@ from gfem_ros.haptics.shared import PRIORITIES, STATES, SharedChannel
 from gfem_sim.errors import GfemError
 import msg_adapters as adapt
 
-__all__ = ["HapticProcess", "model_vector"]
+__all__ = ["COUNTS", "HapticProcess", "model_vector"]
+
+COUNTS = ("ticks", "misses", "wrenches", "poses_received", "poses_rejected", "poses_too_old", "pose_resettles")
+"""What `HapticProcess.counts` sums over the children: renders, deadline misses, wrenches, and
+the poses its gate accepted and refused (too old among them) and the times it re-settled."""
 
 _ROOT = str(Path(__file__).resolve().parents[2])  # where gfem_ros is imported from: the child runs the same code
 
@@ -35,7 +40,8 @@ _ROOT = str(Path(__file__).resolve().parents[2])  # where gfem_ros is imported f
 class HapticProcess:
     """The renderer process of a node. `settings`: gfem_ros.haptics.renderer.renderer_settings;
     `publish_wrench(msg)`: the node's wrench publisher (for the fade after a crash);
-    `record(bytes, time_ns)`: records a published wrench, or None; `logger`: the node's."""
+    `record(bytes, time_ns)`: records a published wrench, or None; `record_pose`: the same for
+    a received pose; `on_counts(counts())`: called by the watcher; `logger`: the node's."""
 
     WATCH_PERIOD = 0.01  # [s]
     HANG_TIME = 2.0  # [s] without a heartbeat: the child is hung
@@ -43,17 +49,18 @@ class HapticProcess:
     FADE_TIME = 0.05  # [s], HapticModel's default fade_time
 
     def __init__(self, name: str, namespace: str, pose_topic: str, wrench_topic: str, settings: dict,
-                 publish_wrench, logger, record=None):
+                 publish_wrench, logger, record=None, record_pose=None, on_counts=None):
         self.name, self.namespace = name, namespace
         self.pose_topic, self.wrench_topic = pose_topic, wrench_topic
         self._settings = dict(settings, log_wrenches=record is not None)
         self._publish_wrench, self._log, self._record = publish_wrench, logger, record
+        self._record_pose, self._on_counts = record_pose, on_counts
         self._settings_lock = threading.Lock()
         self.channel = None
         self.proc = None
         self.restarts = 0
         self.last_exit = None  # (exit code, why) of the last child that ended unasked
-        self._base = {"ticks": 0, "misses": 0, "wrenches": 0}  # counts of children that ended
+        self._base = dict.fromkeys(COUNTS, 0)  # counts of children that ended
         self._model_seq = 0
         self._stopping = threading.Event()
         self._watcher = None
@@ -107,6 +114,8 @@ class HapticProcess:
                 self.proc.kill()
                 self.proc.wait()
         self._drain()
+        if self._on_counts is not None:
+            self._on_counts(self.counts())
         self.channel.close()
         self.channel = None
 
@@ -126,18 +135,20 @@ class HapticProcess:
             self.channel.write_settings(self._settings)
 
     def latest_pose(self):
-        """(position [m], quaternion, count) of the latest pose the renderer accepted (scene
-        frame, the node's checks), or None before the first."""
+        """(position [m], quaternion, count, (stamp sec, nanosec)) of the latest pose the
+        renderer accepted (scene frame, the node's checks), or None before the first."""
         got = self.channel.pose.read() if self.channel is not None else None
         if got is None or got[1] == 0:
             return None
         v = got[0]
-        return v[0:3].copy(), v[3:7].copy(), int(v[8])
+        return v[0:3].copy(), v[3:7].copy(), int(v[9]), (int(v[7]), int(v[8]))
 
     # -- watching it -----------------------------------------------------------------------------
     def _watch(self) -> None:
         while not self._stopping.wait(self.WATCH_PERIOD):
             self._drain()
+            if self._on_counts is not None:
+                self._on_counts(self.counts())
             code = self.proc.poll()
             status = self.channel.read_status()
             if code is None:
@@ -185,13 +196,15 @@ class HapticProcess:
     def _drain(self) -> None:
         if self._record is None or self.channel is None:
             return
+        for data, time_ns in self.channel.poses.drain():
+            self._record_pose(data, time_ns)
         for data, time_ns in self.channel.wrenches.drain():
             self._record(data, time_ns)
 
     # -- what it reports -------------------------------------------------------------------------
     def counts(self) -> dict:
-        """Renders, deadline misses and wrenches since the node started (all children), the
-        current child's latency (median, p99 [ms]), dissipated energy [J] and status."""
+        """`COUNTS` since the node started (all children), the current child's latency
+        (median, p99 [ms]), dissipated energy [J] and status."""
         status = self.channel.read_status() if self.channel is not None else None
         live = status if status is not None and self.proc is not None and status["pid"] == self.proc.pid else None
         d = {k: v + (int(live[k]) if live else 0) for k, v in self._base.items()}
@@ -220,7 +233,8 @@ class HapticProcess:
             status.level, status.message = DiagnosticStatus.OK, "rendering in its own process"
         values = {"pid": self.pid, "alive": alive, "restarts": self.restarts, "state": c["state"], "priority": c["priority"],
                   "last_exit_code": self.last_exit[0] if self.last_exit else "",
-                  "wrenches_logged_dropped": self.channel.wrenches.dropped if self.channel else 0}
+                  "wrenches_logged_dropped": self.channel.wrenches.dropped if self.channel else 0,
+                  "poses_logged_dropped": self.channel.poses.dropped if self.channel else 0}
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         return status
 

@@ -90,20 +90,23 @@ def renderer_settings(params: dict, bounds=None) -> dict:
 class HapticRenderer(Node):
     """See the module docstring. `settings`: `renderer_settings(...)`; `pose_topic` and
     `wrench_topic`: the node's resolved names; `log_wrench(bytes, time_ns)`: also called with
-    each published wrench's serialized bytes (the node records them), or None."""
+    each published wrench's serialized bytes (the node records them), or None; `log_pose`: the
+    same for each pose received, refused ones too."""
 
     def __init__(self, name: str, settings: dict, pose_topic: str = topics.POSE.name,
-                 wrench_topic: str = topics.WRENCH.name, namespace: str | None = None, log_wrench=None, **kwargs):
+                 wrench_topic: str = topics.WRENCH.name, namespace: str | None = None, log_wrench=None,
+                 log_pose=None, **kwargs):
         super().__init__(name, namespace=namespace or "", **kwargs)
         self.settings = {}
         self.gate = None
         self.haptic = None
-        self._log_wrench = log_wrench
+        self._log_wrench, self._log_pose = log_wrench, log_pose
         self._pose = None  # (position, quaternion, stamp msg, arrival monotonic, sequence) in scene units
         self._pose_seq = 0
         self._answered = 0
         self._latency_ms = deque(maxlen=5000)
-        self.counts = {"ticks": 0, "misses": 0, "wrenches": 0, "poses_rejected": 0, "resets": 0}
+        self.counts = {"ticks": 0, "misses": 0, "wrenches": 0, "poses_received": 0, "poses_rejected": 0,
+                       "poses_too_old": 0, "pose_resettles": 0, "resets": 0}
         self._resets = None  # the simulation's reset count of the current HapticModel
         self._model_arrival = None
         self.state = "starting"
@@ -137,18 +140,29 @@ class HapticRenderer(Node):
 
     def _on_pose(self, msg: PoseStamped) -> None:
         arrival = time.monotonic()
+        if self._log_pose is not None:
+            self._log_pose(serialize_message(msg), time.time_ns())  # as received, bad ones included
         position, quaternion, stamp, frame = adapt.pose_from_msg(msg)
         position = self.settings["pose_scale"] * position + np.asarray(self.settings["pose_offset"], float)
-        ok, _ = self.gate.check(position, quaternion, stamp, frame, 1e-9 * self.get_clock().now().nanoseconds)
-        if not ok:  # the node logs and counts why; the renderer only must not answer it
+        settled = self.gate.resettled
+        ok, reason = self.gate.check(position, quaternion, stamp, frame, 1e-9 * self.get_clock().now().nanoseconds)
+        if not ok:  # the one pose gate of this instrument: counted, logged once a second at most
             self.counts["poses_rejected"] += 1
+            self.counts["poses_too_old"] += self.gate.refused == "too_old"
+            self.get_logger().warning(f"{self.settings.get('instrument', 'tool')} pose rejected: {reason}", throttle_duration_sec=1.0)
             return
+        if self.gate.resettled != settled:
+            self.counts["pose_resettles"] += 1
+            self.get_logger().warning(f"{self.settings.get('instrument', 'tool')}: the device stayed {self.gate.settle} poses away "
+                                      "from the last accepted pose: taken as a real move (re-homed device?)", throttle_duration_sec=1.0)
+        self.counts["poses_received"] += 1
         self._pose_seq += 1
         self._pose = (position, quaternion, msg.header.stamp, arrival, self._pose_seq)
-        self.on_pose(position, quaternion, stamp, self._pose_seq)
+        self.on_pose(position, quaternion, msg.header.stamp, self._pose_seq)
 
-    def on_pose(self, position, quaternion, stamp: float, count: int) -> None:
-        """Hook: an accepted pose (scene frame); the child hands it to the simulation here."""
+    def on_pose(self, position, quaternion, stamp, count: int) -> None:
+        """Hook: an accepted pose (scene frame; `stamp` the message's builtin Time); the child
+        hands it to the simulation here."""
 
     def set_model(self, fields: dict) -> None:
         """A new local contact model (`msg_adapters.local_model_from_vector` fields). One taken

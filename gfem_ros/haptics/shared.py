@@ -7,8 +7,10 @@ One `multiprocessing.shared_memory` segment, created by the node, attached by th
     settings  node -> child: the renderer's settings as JSON (rate, limits, frames, pose checks)
     status    child -> node: the renderer's counters, its last wrench, its pid and heartbeat
     pose      child -> node: the latest pose it accepted (scene frame): position, quaternion,
-              stamp [s], count; the simulation steps with it (it does not wait for its own
-              executor to take the 1 kHz stream)
+              stamp (sec, nanosec), count; the simulation steps with it. The child is the only
+              reader of the device's 1 kHz pose stream: the node's executor takes none of it
+    poses     child -> node: the serialized poses it received (refused ones too), for the
+              node's recording (written only while the node records)
     wrenches  child -> node: the serialized wrenches it published, for the node's recording
 
 Each of the first three is a seqlock (one writer): the writer makes the sequence odd, writes,
@@ -18,7 +20,7 @@ that stalls cannot stall the simulation, nor the reverse). This relies on the st
 visible in program order, as x86-64 guarantees (numpy writes them one C call after another);
 a writer that dies mid-write leaves the sequence odd, and `read` gives up (None) after a few
 retries, which the renderer treats as no new model (it goes stale and fades).
-The wrench log is a ring of fixed slots, each stamped with its index after it is written.
+The pose and wrench logs are rings of fixed slots, each stamped with its index after it is written.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ import numpy as np
 
 from msg_adapters.local_model import SIZE as MODEL_VALUES
 
-__all__ = ["MODEL_SIZE", "STATUS_FIELDS", "SeqLock", "SharedChannel", "WrenchLog"]
+__all__ = ["MODEL_SIZE", "STATUS_FIELDS", "MessageLog", "SeqLock", "SharedChannel"]
 
 MODEL_SIZE = MODEL_VALUES + 2
 """The model block: the layout's values, then the model sequence and the monotonic time written."""
@@ -39,7 +41,7 @@ MODEL_SIZE = MODEL_VALUES + 2
 STATUS_FIELDS = (
     "pid", "heartbeat", "ticks", "misses", "wrenches", "latency_ms_median", "latency_ms_p99", "dissipated_j",
     "force_x", "force_y", "force_z", "torque_x", "torque_y", "torque_z", "stamp_sec", "stamp_nanosec", "state",
-    "model_age_s", "poses_rejected", "resets", "priority",
+    "model_age_s", "poses_rejected", "resets", "priority", "poses_received", "poses_too_old", "pose_resettles",
 )
 """The renderer's status values (float64 each): counters since it started; `state` is one of
 STATES; force and torque are the last published wrench (tool frame) and its stamp."""
@@ -48,8 +50,9 @@ STATES = ("starting", "running", "parent_lost", "stopped")
 PRIORITIES = ("normal", "nice", "SCHED_FIFO")  # the words raise_priority's answers start with
 """`priority` in the status: the first word of what gfem_ros.realtime.raise_priority got."""
 
-POSE_SIZE = 9
-"""The pose block: position xyz [m], quaternion xyzw, stamp [s], count of accepted poses."""
+POSE_SIZE = 10
+"""The pose block: position xyz [m], quaternion xyzw, stamp sec and nanosec (exact in float64),
+count of accepted poses."""
 
 _SETTINGS_BYTES = 8192
 _SLOT_BYTES = 256  # index, length, time_ns (8 bytes each), then the CDR bytes
@@ -96,8 +99,8 @@ class SeqLock:
         self._seq = self._data = None
 
 
-class WrenchLog:
-    """A ring of `capacity` slots: the child appends the bytes it published, the node drains
+class MessageLog:
+    """A ring of `capacity` slots: the child appends the bytes of each message, the node drains
     them in order. A slot overwritten before it was drained is counted in `dropped`."""
 
     def __init__(self, buf, offset: int, capacity: int):
@@ -148,10 +151,10 @@ class WrenchLog:
 
 
 class SharedChannel:
-    """The segment and its four parts. `SharedChannel.create()` in the node, `attach(name)` in the
+    """The segment and its parts. `SharedChannel.create()` in the node, `attach(name)` in the
     child; `close()` in both (the creator also removes the segment)."""
 
-    WRENCH_SLOTS = 8192  # 8 s of wrenches at 1 kHz between two drains
+    LOG_SLOTS = 8192  # 8 s of messages at 1 kHz between two drains
 
     def __init__(self, shm: shared_memory.SharedMemory, owner: bool):
         self.shm, self.owner, self.name = shm, owner, shm.name
@@ -164,12 +167,14 @@ class SharedChannel:
         offset += SeqLock.nbytes(len(STATUS_FIELDS))
         self.pose = SeqLock(buf, offset, POSE_SIZE)
         offset += SeqLock.nbytes(POSE_SIZE)
-        self.wrenches = WrenchLog(buf, offset, self.WRENCH_SLOTS)
+        self.poses = MessageLog(buf, offset, self.LOG_SLOTS)
+        offset += MessageLog.nbytes(self.LOG_SLOTS)
+        self.wrenches = MessageLog(buf, offset, self.LOG_SLOTS)
 
     @classmethod
     def size(cls) -> int:
         return (SeqLock.nbytes(MODEL_SIZE) + SeqLock.nbytes(_SETTINGS_BYTES, np.uint8)
-                + SeqLock.nbytes(len(STATUS_FIELDS)) + SeqLock.nbytes(POSE_SIZE) + WrenchLog.nbytes(cls.WRENCH_SLOTS))
+                + SeqLock.nbytes(len(STATUS_FIELDS)) + SeqLock.nbytes(POSE_SIZE) + 2 * MessageLog.nbytes(cls.LOG_SLOTS))
 
     @classmethod
     def create(cls) -> SharedChannel:
@@ -213,7 +218,7 @@ class SharedChannel:
         return dict(zip(STATUS_FIELDS, got[0].tolist()))
 
     def close(self) -> None:
-        for part in (self.model, self.settings, self.status, self.pose, self.wrenches):
+        for part in (self.model, self.settings, self.status, self.pose, self.poses, self.wrenches):
             part.release()  # no views left: the mapping can close
         self.shm.close()
         if self.owner:
