@@ -10,6 +10,7 @@ import textwrap
 import time
 
 import numpy as np
+import pytest
 from test_node import Device, start_node, wait_for
 
 from gfem_ros.haptics.shared import MODEL_SIZE, SharedChannel
@@ -113,10 +114,11 @@ def test_a_snapshot_is_never_torn():
         channel.close()
 
 
-def test_the_wrench_log_keeps_order_and_counts_what_it_dropped():
+@pytest.mark.parametrize("name", ["wrenches", "poses"])
+def test_the_message_logs_keep_order_and_count_what_they_dropped(name):
     channel = SharedChannel.create()
     try:
-        log = channel.wrenches
+        log = getattr(channel, name)
         for i in range(10):
             assert log.append(f"wrench {i}".encode(), i)
         assert [d for d, _ in log.drain()] == [f"wrench {i}".encode() for i in range(10)]
@@ -148,6 +150,11 @@ def test_the_node_renders_in_a_separate_process_and_restarts_it_after_a_crash(ro
                  and listener.forces()[-1][2] > 0.0, 60, "wrenches pushing back, the renderer's diagnostics and the local model")
         publishers = {i.node_name for i in listener.device.node.get_publishers_info_by_topic("/tool/contact_wrench")}
         assert "gfem_haptics" in publishers, publishers
+        # The renderer alone reads the pose stream (the node's executor takes none of it); its gate
+        # counts for the node.
+        readers = {i.node_name for i in listener.device.node.get_subscriptions_info_by_topic("/tool/measured_cp")}
+        assert readers == {"gfem_haptics"}, readers
+        assert node.stats["poses_received"] > 300 and node.stats["poses_rejected"] == 0, node.stats
         assert listener.renderers[child].name == "gfem: haptic renderer"  # its level says whether the steps keep up
         force = listener.forces()[-1]
         assert force[2] > 0.0 and force[2] > 2 * np.hypot(force[0], force[1]), force  # pressed down, pushed up
@@ -179,6 +186,8 @@ def test_the_node_renders_in_a_separate_process_and_restarts_it_after_a_crash(ro
                  60, "the new renderer pushing back")
         wait_for(lambda: any(_level(s) == 1 and "restarted 1" in s.message for s in listener.process_status), 10,
                  "the restart on /diagnostics")
+        received = node.stats["poses_received"]
+        wait_for(lambda: node.stats["poses_received"] > received + 100, 10, "the new renderer's poses added to the totals")
     finally:
         listener.close()
         spinner.shutdown()
