@@ -133,7 +133,7 @@ def main(argv=None) -> int:
     d.add_argument("--duration", type=float, default=6.0, help="seconds of scripted motion (default 6)")
     d.add_argument("--motion", default="palpate", help="hold, palpate, drag, cut or tear (default palpate)")
     d.add_argument("--scene", default="block")
-    d.add_argument("--resolution", default="2000", help="tets (default 2000: real time on a laptop CPU)")
+    d.add_argument("--resolution", default="2000", help="tets (default 2000; on a 2-core CPU about 500 runs near real time: README, What real time costs)")
     d.add_argument("--device", default="cpu")
     d.add_argument("--rate", type=float, default=50.0, help="simulation rate [Hz] (default 50)")
     d.add_argument("--json", action="store_true", help="print the measurements as one JSON object")
