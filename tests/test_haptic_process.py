@@ -155,6 +155,10 @@ def test_the_node_renders_in_a_separate_process_and_restarts_it_after_a_crash(ro
         readers = {i.node_name for i in listener.device.node.get_subscriptions_info_by_topic("/tool/measured_cp")}
         assert readers == {"gfem_haptics"}, readers
         assert node.stats["poses_received"] > 300 and node.stats["poses_rejected"] == 0, node.stats
+        # Its /diagnostics line carries this instrument's own rate counters and latency.
+        wait_for(lambda: listener.process_status, 10, "the process's /diagnostics line")
+        values = {kv.key: kv.value for kv in listener.process_status[-1].values}
+        assert int(values["wrenches"]) > 0 and int(values["poses_received"]) > 0 and float(values["latency_ms_median"]) >= 0.0, values
         assert listener.renderers[child].name == "gfem: haptic renderer"  # its level says whether the steps keep up
         force = listener.forces()[-1]
         assert force[2] > 0.0 and force[2] > 2 * np.hypot(force[0], force[1]), force  # pressed down, pushed up

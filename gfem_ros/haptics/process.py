@@ -232,6 +232,10 @@ class HapticProcess:
         else:
             status.level, status.message = DiagnosticStatus.OK, "rendering in its own process"
         values = {"pid": self.pid, "alive": alive, "restarts": self.restarts, "state": c["state"], "priority": c["priority"],
+                  # this instrument's own (the node's haptic_* keys are the first instrument's)
+                  "ticks": c["ticks"], "wrenches": c["wrenches"], "deadline_misses": c["misses"],
+                  "latency_ms_median": f"{c['latency_ms_median']:.3g}", "latency_ms_p99": f"{c['latency_ms_p99']:.3g}",
+                  "poses_received": c["poses_received"], "poses_rejected": c["poses_rejected"],
                   "last_exit_code": self.last_exit[0] if self.last_exit else "",
                   "wrenches_logged_dropped": self.channel.wrenches.dropped if self.channel else 0,
                   "poses_logged_dropped": self.channel.poses.dropped if self.channel else 0}
