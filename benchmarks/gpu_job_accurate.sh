@@ -111,8 +111,8 @@ case "$PART" in
       --markdown "$OUT/tradeoff_hanging_sphere_160k_gpu.md" 2>&1 | quiet | tail -n 9
     ;;
   s1)  # most important first: a call cut short by the device budget keeps what ran
-    GFEM_TEST_DEVICE=cuda timeout 100 python3 -m pytest -q -p no:cacheprovider tests/test_device_solve.py \
-      tests/test_default_solver.py 2>&1 | quiet | tail -n 25 | tee "$OUT/pytest_cuda.txt"
+    GFEM_TEST_DEVICE=cuda timeout 70 python3 -m pytest -q -p no:cacheprovider tests/test_device_solve.py 2>&1 \
+      | quiet | tail -n 25 | tee "$OUT/pytest_cuda.txt"
     timeout 110 python3 -m gfem_app.bench onestep --scenes hanging_sphere,block --resolution 35k \
       --configs mg,mg_accurate,mg_pcg2,mg_pcg4_newton4,pcg50,pcg200 --steps 10 --reference mg_pcg_converged \
       --device cuda --out "$OUT/onestep_35k_gpu.json" --markdown "$OUT/onestep_35k_gpu.md" 2>&1 | quiet | tail -n 16
@@ -128,6 +128,8 @@ case "$PART" in
       --device cuda --out "$OUT/onestep_160k_gpu.json" --markdown "$OUT/onestep_160k_gpu.md" 2>&1 | quiet | tail -n 8
     ;;
   s2)
+    GFEM_TEST_DEVICE=cuda timeout 100 python3 -m pytest -q -p no:cacheprovider tests/test_default_solver.py 2>&1 \
+      | quiet | tail -n 10 | tee "$OUT/pytest_cuda_default.txt"
     timeout 100 python3 -m gfem_app.bench interactive --scenarios palpate,cut,tear --resolution 160k --device cuda \
       --out "$OUT/interactive_160k_gpu.json" --markdown "$OUT/interactive_160k_gpu.md" --png "$OUT/interactive_160k_gpu.png" 2>&1 | quiet | tail -n 8
     for scene in block cantilever; do
