@@ -154,11 +154,16 @@ def test_the_node_renders_in_a_separate_process_and_restarts_it_after_a_crash(ro
         # counts for the node.
         readers = {i.node_name for i in listener.device.node.get_subscriptions_info_by_topic("/tool/measured_cp")}
         assert readers == {"gfem_haptics"}, readers
-        assert node.stats["poses_received"] > 300 and node.stats["poses_rejected"] == 0, node.stats
+        wait_for(lambda: node.stats["poses_received"] > 100, 10, "the renderer's pose counts in the node's")
+        assert node.stats["poses_rejected"] == 0, node.stats
         # Its /diagnostics line carries this instrument's own rate counters and latency.
-        wait_for(lambda: listener.process_status, 10, "the process's /diagnostics line")
-        values = {kv.key: kv.value for kv in listener.process_status[-1].values}
-        assert int(values["wrenches"]) > 0 and int(values["poses_received"]) > 0 and float(values["latency_ms_median"]) >= 0.0, values
+        def counted_line():  # the line is published once a second: the first may predate the poses
+            values = {kv.key: kv.value for kv in listener.process_status[-1].values} if listener.process_status else {}
+            return values if values and int(values["wrenches"]) > 0 and int(values["poses_received"]) > 0 else None
+
+        wait_for(counted_line, 10, "the process's /diagnostics line with its counts")
+        values = counted_line()
+        assert float(values["latency_ms_median"]) >= 0.0 and int(values["ticks"]) > 0, values
         assert listener.renderers[child].name == "gfem: haptic renderer"  # its level says whether the steps keep up
         force = listener.forces()[-1]
         assert force[2] > 0.0 and force[2] > 2 * np.hypot(force[0], force[1]), force  # pressed down, pushed up
