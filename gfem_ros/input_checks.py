@@ -111,3 +111,32 @@ def check_cut_line(polyline: np.ndarray, frame: str, world_frame: str, bounds, m
     if np.any(pts.min(axis=0) > hi + margin) or np.any(pts.max(axis=0) < lo - margin):
         return f"cut line {np.round(pts.min(axis=0), 4).tolist()}..{np.round(pts.max(axis=0), 4).tolist()} m misses the body"
     return None
+
+
+POSE_COUNTS = ("poses_received", "poses_rejected", "poses_too_old", "pose_resettles")
+"""What `take_pose` counts."""
+
+
+def take_pose(gate: PoseGate, msg, scale: float, offset, now: float, counts: dict, name: str, logger):
+    """A device's PoseStamped through `gate`: (position [m] in the scene frame, quaternion), or
+    None when refused. `scale` and `offset` map the device's position into the scene
+    (pose_scale, pose_offset); `now` [s] is the reader's clock. Counts `POSE_COUNTS` into
+    `counts` and warns `logger` (an rclpy logger, at most once a second per kind) why a pose of
+    instrument `name` was refused, or that the gate re-settled on a real move."""
+    position, quaternion, stamp, frame = adapt.pose_from_msg(msg)
+    position = scale * position + np.asarray(offset, float)
+    settled = gate.resettled
+    ok, reason = gate.check(position, quaternion, stamp, frame, now)
+    if not ok:
+        counts["poses_rejected"] += 1
+        counts["poses_too_old"] += gate.refused == "too_old"
+        # One line per second at most (a glitching device can send a thousand a second); the
+        # counters count every one.
+        logger.warning(f"{name} pose rejected: {reason}", throttle_duration_sec=1.0)
+        return None
+    if gate.resettled != settled:
+        counts["pose_resettles"] += 1
+        logger.warning(f"{name}: the device stayed {gate.settle} poses away from the last accepted pose: "
+                       "taken as a real move (re-homed device?)", throttle_duration_sec=1.0)
+    counts["poses_received"] += 1
+    return position, quaternion

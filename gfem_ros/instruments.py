@@ -34,6 +34,7 @@ from sensor_msgs.msg import JointState
 
 from gfem_ros.haptics.process import HapticProcess, model_vector
 from gfem_ros.haptics.renderer import renderer_settings
+from gfem_ros.input_checks import POSE_COUNTS, take_pose
 from gfem_ros.rate import FixedRate
 from gfem_ros.topics import JAW_QOS, LOCAL_MODEL, POSE_QOS, WRENCH_DEPTH
 from gfem_sim.errors import GfemError
@@ -42,10 +43,6 @@ from gfem_sim.haptics.rendering import HapticModel
 import msg_adapters as adapt
 
 __all__ = ["InstrumentIO"]
-
-_POSE_COUNTS = ("poses_received", "poses_rejected", "poses_too_old", "pose_resettles")
-"""The node's pose counters that the renderer process keeps (haptic_renderer: process)."""
-
 
 @dataclass(eq=False)  # hashed by identity: the recorder maps endpoints to its channels
 class Topic:
@@ -79,7 +76,7 @@ class InstrumentIO:
         self.model_pub = node.create_publisher(LOCAL_MODEL.type, f"{name}/local_model", LOCAL_MODEL.qos)
         self.process = None  # its HapticProcess (haptic_renderer: process), made by make_renderer
         self._renderer_pose_count = 0
-        self._counted = dict.fromkeys(_POSE_COUNTS, 0)  # the renderer's pose counts added to node.stats
+        self._counted = dict.fromkeys(POSE_COUNTS, 0)  # the renderer's pose counts added to node.stats
 
     @property
     def endpoints(self) -> list:
@@ -95,25 +92,17 @@ class InstrumentIO:
         node = self.node
         arrival = time.monotonic()
         node.record(self.pose_sub, msg)  # as received, bad ones included
-        position, quaternion, stamp, frame = adapt.pose_from_msg(msg)
-        position = node.params["pose_scale"] * position + np.asarray(node.params["pose_offset"], float)
-        settled = self.gate.resettled
-        ok, reason = self.gate.check(position, quaternion, stamp, frame, 1e-9 * node.get_clock().now().nanoseconds)
-        if not ok:
-            if self.gate.refused == "too_old":
-                node.stats["poses_too_old"] += 1
-            node.reject("poses_rejected", f"{self.name} pose rejected: {reason}")
+        p = node.params
+        taken = take_pose(self.gate, msg, p["pose_scale"], p["pose_offset"], 1e-9 * node.get_clock().now().nanoseconds,
+                          node.stats, self.name, node.get_logger())
+        if taken is None:
             return
-        if self.gate.resettled != settled:
-            node.stats["pose_resettles"] += 1
-            node.get_logger().warning(f"{self.name}: the device stayed {self.gate.settle} poses away from the last accepted pose: "
-                                      "taken as a real move (re-homed device?)", throttle_duration_sec=1.0)
+        position, quaternion = taken
         node.sim.set_tool_pose(position, quaternion, self.name)  # normalises the quaternion (the one place that does)
         node.record_frame(self.frame, position, quaternion, msg.header.stamp)
         with self.pose_lock:
             self._seq += 1
             self.pose = (position, quaternion, msg.header.stamp, arrival, self._seq)
-        node.stats["poses_received"] += 1
 
     def _on_jaw(self, msg: JointState) -> None:
         node = self.node
@@ -146,7 +135,7 @@ class InstrumentIO:
 
     def _take_counts(self, counts: dict) -> None:
         """The renderer's pose counts (totals over its restarts) into the node's (watcher thread)."""
-        for k in _POSE_COUNTS:
+        for k in POSE_COUNTS:
             self.node.stats[k] += counts[k] - self._counted[k]
             self._counted[k] = counts[k]
 

@@ -19,8 +19,9 @@ The motions (gfem_sim/motions.py) are written relative to a contact point on the
            instruments:=[grasper, blade], grasper_shape:=grasper, blade_shape:=blade.
 
 It starts once `min_subscribers` subscribers take the pose (default 1: the node's renderer
-process, or the node itself with another renderer), at `priority` (normal, nice, fifo: gfem_ros.realtime); `summary:=true` prints
-what it got as JSON, `trace:=FILE` writes every wrench (arrival, age, pose stamp, force).
+process, or the node itself with another renderer), at `priority` (normal, nice, fifo:
+gfem_ros.realtime); `summary:=true` prints what it got as JSON, `trace:=FILE` writes every
+wrench (arrival, age, pose stamp, force).
 """
 
 from __future__ import annotations

@@ -2,7 +2,8 @@
 gfem_ros.haptics.process, not by hand).
 
 Its own interpreter and ROS context: it is the one subscriber to the device pose (its pose gate
-is the instrument's; the node steps with the latest pose it accepted) and publishes the wrench, reading the local contact model and its settings from the node's shared memory
+is the instrument's; the node steps with the latest pose it accepted) and publishes the wrench,
+reading the local contact model and its settings from the node's shared memory
 (gfem_ros.haptics.shared) before each render, and writing its status there. It watches its
 parent every tick: when the node dies (it is re-parented) or asks it to stop (SIGTERM, SIGINT),
 the force fades to zero over the fade time, the loss is reported on /diagnostics, and it exits.
@@ -65,9 +66,9 @@ def main(argv=None) -> int:
             time.sleep(0.01)
             got = channel.read_settings()
         settings, settings_seq = got
-        log = channel.wrenches.append if settings.get("log_wrenches") else None
-        log_pose = channel.poses.append if settings.get("log_wrenches") else None  # the node records both
-        renderer = HapticRenderer(args.name, settings, args.pose, args.wrench, args.namespace, log_wrench=log, log_pose=log_pose)
+        logs = settings.get("log_messages")  # the node records: the poses received, the wrenches published
+        renderer = HapticRenderer(args.name, settings, args.pose, args.wrench, args.namespace,
+                                  log_wrench=channel.wrenches.append if logs else None, log_pose=channel.poses.append if logs else None)
         asked = settings.get("haptic_priority", "normal")
         renderer.priority = raise_priority(asked)  # after the middleware's threads exist: theirs too
         if asked != "normal" and renderer.priority.startswith("normal"):

@@ -52,7 +52,7 @@ class HapticProcess:
                  publish_wrench, logger, record=None, record_pose=None, on_counts=None):
         self.name, self.namespace = name, namespace
         self.pose_topic, self.wrench_topic = pose_topic, wrench_topic
-        self._settings = dict(settings, log_wrenches=record is not None)
+        self._settings = dict(settings, log_messages=record is not None)
         self._publish_wrench, self._log, self._record = publish_wrench, logger, record
         self._record_pose, self._on_counts = record_pose, on_counts
         self._settings_lock = threading.Lock()
@@ -131,7 +131,7 @@ class HapticProcess:
 
     def configure(self, settings: dict) -> None:
         with self._settings_lock:  # parameter changes come from the executor thread, one writer at a time
-            self._settings = dict(settings, log_wrenches=self._record is not None)
+            self._settings = dict(settings, log_messages=self._record is not None)
             self.channel.write_settings(self._settings)
 
     def latest_pose(self):
@@ -194,12 +194,12 @@ class HapticProcess:
             time.sleep(period)
 
     def _drain(self) -> None:
-        if self._record is None or self.channel is None:
+        if self.channel is None:
             return
-        for data, time_ns in self.channel.poses.drain():
-            self._record_pose(data, time_ns)
-        for data, time_ns in self.channel.wrenches.drain():
-            self._record(data, time_ns)
+        for log, record in ((self.channel.poses, self._record_pose), (self.channel.wrenches, self._record)):
+            if record is not None:
+                for data, time_ns in log.drain():
+                    record(data, time_ns)
 
     # -- what it reports -------------------------------------------------------------------------
     def counts(self) -> dict:

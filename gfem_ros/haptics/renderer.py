@@ -33,7 +33,7 @@ from rclpy.node import Node
 from rclpy.serialization import serialize_message
 
 from gfem_ros import topics
-from gfem_ros.input_checks import PoseGate
+from gfem_ros.input_checks import PoseGate, take_pose
 from gfem_sim.fem.contact import quaternion_to_matrix
 from gfem_sim.haptics.rendering import HapticModel, LocalContactModel
 import msg_adapters as adapt
@@ -142,20 +142,12 @@ class HapticRenderer(Node):
         arrival = time.monotonic()
         if self._log_pose is not None:
             self._log_pose(serialize_message(msg), time.time_ns())  # as received, bad ones included
-        position, quaternion, stamp, frame = adapt.pose_from_msg(msg)
-        position = self.settings["pose_scale"] * position + np.asarray(self.settings["pose_offset"], float)
-        settled = self.gate.resettled
-        ok, reason = self.gate.check(position, quaternion, stamp, frame, 1e-9 * self.get_clock().now().nanoseconds)
-        if not ok:  # the one pose gate of this instrument: counted, logged once a second at most
-            self.counts["poses_rejected"] += 1
-            self.counts["poses_too_old"] += self.gate.refused == "too_old"
-            self.get_logger().warning(f"{self.settings.get('instrument', 'tool')} pose rejected: {reason}", throttle_duration_sec=1.0)
+        s = self.settings
+        taken = take_pose(self.gate, msg, s["pose_scale"], s["pose_offset"], 1e-9 * self.get_clock().now().nanoseconds,
+                          self.counts, s.get("instrument", "tool"), self.get_logger())
+        if taken is None:  # the one pose gate of this instrument
             return
-        if self.gate.resettled != settled:
-            self.counts["pose_resettles"] += 1
-            self.get_logger().warning(f"{self.settings.get('instrument', 'tool')}: the device stayed {self.gate.settle} poses away "
-                                      "from the last accepted pose: taken as a real move (re-homed device?)", throttle_duration_sec=1.0)
-        self.counts["poses_received"] += 1
+        position, quaternion = taken
         self._pose_seq += 1
         self._pose = (position, quaternion, msg.header.stamp, arrival, self._pose_seq)
         self.on_pose(position, quaternion, msg.header.stamp, self._pose_seq)
