@@ -47,6 +47,7 @@ class Listener:
 
         self.device = Device(ros, depth=depth)  # pose z = 0.005 - depth
         self.renderers = {}  # pid -> the latest "gfem: haptic renderer" status
+        self._forces = []  # (arrival, force) of device.wrenches, decoded
         self.process_status = []
         self.device.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 50)
 
@@ -58,7 +59,10 @@ class Listener:
                 self.process_status.append(s)
 
     def forces(self, since=0.0):
-        return np.array([adapt.wrench_from_msg(m)[0] for t, m in list(self.device.wrenches) if t >= since]).reshape(-1, 3)
+        """The forces received so far (decoded once each: tests poll this while 1 kHz wrenches come)."""
+        got = self.device.wrenches[len(self._forces):]
+        self._forces += [(t, adapt.wrench_from_msg(m)[0]) for t, m in got]
+        return np.array([f for t, f in self._forces if t >= since]).reshape(-1, 3)
 
     def close(self):
         self.device.close()

@@ -93,7 +93,9 @@ class Device:
         self.pose_pub = self.node.create_publisher(PoseStamped, "tool/measured_cp", QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.cut_pub = self.node.create_publisher(PolygonStamped, "cut_line", 10)
         self.wrenches, self.meshes, self.points = [], [], []
-        self.node.create_subscription(WrenchStamped, "tool/contact_wrench", lambda m: self.wrenches.append((time.monotonic(), m)), 10)
+        # A deep reader queue: the test's own thread holds the interpreter lock at times (decoding,
+        # polling), and a 10-deep queue then loses a burst of 1 kHz wrenches (a fade, say).
+        self.node.create_subscription(WrenchStamped, "tool/contact_wrench", lambda m: self.wrenches.append((time.monotonic(), m)), 2000)
         # Raw subscriptions: the test decodes the CDR bytes itself (what a recorder would store).
         self.node.create_subscription(Mesh, "surface_mesh", self.meshes.append, MESH_QOS, raw=True)
         self.node.create_subscription(PointCloud2, "surface_points", self.points.append, 2, raw=True)
@@ -407,14 +409,23 @@ def test_without_tf2_msgs_the_node_records_tf_and_says_so_once(ros_env, tmp_path
             received = []
             listener.create_subscription(DiagnosticArray, "/diagnostics", received.append, 10)
             pose_pub = listener.create_publisher(PoseStamped, "tool/measured_cp", 10)
-            poses = lambda: [int(kv.value) for m in received for kv in m.status[0].values if kv.key == "poses_received"]  # noqa: E731
+            def counts():  # (steps, poses received) on each /diagnostics line so far
+                values = [{kv.key: kv.value for kv in s.values} for m in received for s in m.status if s.name == "gfem: simulation"]
+                return [(int(v["steps"]), int(v["poses_received"])) for v in values]
+
+            def enough():
+                """20 steps and 20 poses after the first line with a pose: /tf is recorded at the
+                step rate, once per new pose, so then it holds at least 20 frames."""
+                c = [sp for sp in counts() if sp[1] > 0]
+                return bool(c) and c[-1][0] > c[0][0] + 20 and c[-1][1] > c[0][1] + 20
+
             deadline = time.monotonic() + 120
-            while time.monotonic() < deadline and not any(n > 20 for n in poses()):
+            while time.monotonic() < deadline and not enough():
                 pose = adapt.pose_stamped_msg([0.0, 0.0, 0.005], [0.0, 0.0, 0.0, 1.0], listener.get_clock().now().to_msg(), "world")
                 pose_pub.publish(pose)
                 rclpy.spin_once(listener, timeout_sec=0.02)
                 assert node.poll() is None, (tmp_path / "gfem_node.log").read_text()
-            assert any(n > 20 for n in poses()), (tmp_path / "gfem_node.log").read_text()
+            assert enough(), (counts(), (tmp_path / "gfem_node.log").read_text())
             assert listener.get_publishers_info_by_topic("/tf") == []
             listener.destroy_node()
         finally:
@@ -427,7 +438,7 @@ def test_without_tf2_msgs_the_node_records_tf_and_says_so_once(ros_env, tmp_path
     from gfem_ros.recording.reader import read_messages
 
     tfs = [adapt.tf_message_from_cdr(data) for _, _, _, data in read_messages(session, "/tf")]
-    assert len(tfs) > 20 and all(t[0][:2] == ("world", "tool") for t in tfs)
+    assert len(tfs) >= 20 and all(t[0][:2] == ("world", "tool") for t in tfs)
 
 
 def test_teleop_motions_are_smooth_and_touch_the_surface():
