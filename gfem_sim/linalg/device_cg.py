@@ -197,7 +197,7 @@ class DeviceCG:
             wp.launch(_update, dim=n, inputs=[self.p, self.ap, rz, pap, self._ctl], outputs=[x, self.r, self.r_prev, rr], device=dev)
             wp.launch(_check, dim=1, inputs=[self._norms, rz, pap, rr, self.tol, self.maxiter], outputs=[self._ctl, self._residual], device=dev)
 
-        wp.capture_while(self._ctl, iteration)
+        wp.capture_while(self._ctl[:1], iteration)  # the flag alone: uncaptured, Warp 1.19 copies the whole array to a 1-int buffer
 
     def counts(self) -> tuple[int, bool]:
         """(iterations summed over the solves since reset_counts, whether every one converged)."""

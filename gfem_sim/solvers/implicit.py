@@ -143,7 +143,7 @@ class SolverImplicit(Solver):
 
             self._newton_ctl.zero_()
             tested_iteration(True)
-            wp.capture_while(self._newton_ctl, tested_iteration, first=False)
+            wp.capture_while(self._newton_ctl[:1], tested_iteration, first=False)  # the flag alone (see device_cg)
         else:
             for it in range(self.newton_iterations):
                 newton_iteration(it == 0)
