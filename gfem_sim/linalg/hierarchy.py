@@ -35,8 +35,8 @@ from scipy.spatial import cKDTree
 
 from gfem_sim.errors import SolverError
 
-__all__ = ["CLUSTERINGS", "DISTANCE_UNIT", "CoarseLevel", "Hierarchy", "build_hierarchy", "coarsest_count", "furthest_point_samples",
-           "length_graph", "parse_grid", "rebuild_for_damage"]
+__all__ = ["CLUSTERINGS", "DISTANCE_UNIT", "CoarseLevel", "Hierarchy", "build_hierarchy", "coarsest_count", "edge_lengths",
+           "furthest_point_samples", "length_graph", "nearest_sample_exact", "parse_grid", "rebuild_for_damage"]
 
 CLUSTERINGS = ("geodesic", "euclidean")
 """Distances handles are sampled and assigned by: along the mesh (the paper's) or straight-line."""
@@ -49,13 +49,18 @@ CLUSTERINGS = ("geodesic", "euclidean")
 DISTANCE_UNIT = 1.0e-6
 
 
-def length_graph(mesh, edges: np.ndarray | None = None) -> sps.csr_matrix:
-    """Symmetric node graph over `edges` (default: every mesh edge) weighted by rest length in
-    whole `DISTANCE_UNIT`s of the body's size."""
+def edge_lengths(mesh, edges: np.ndarray | None = None) -> np.ndarray:
+    """Rest length of each of `edges` (default: every mesh edge) in whole `DISTANCE_UNIT`s of the
+    body's size (at least 1)."""
     edges = mesh.edges if edges is None else edges
     X = mesh.vertices
-    unit = _distance_unit(X)
-    length = np.maximum(np.rint(np.linalg.norm(X[edges[:, 1]] - X[edges[:, 0]], axis=1) / unit), 1.0)
+    return np.maximum(np.rint(np.linalg.norm(X[edges[:, 1]] - X[edges[:, 0]], axis=1) / _distance_unit(X)), 1.0)
+
+
+def length_graph(mesh, edges: np.ndarray | None = None) -> sps.csr_matrix:
+    """Symmetric node graph over `edges` (default: every mesh edge) weighted by `edge_lengths`."""
+    edges = mesh.edges if edges is None else edges
+    length = edge_lengths(mesh, edges)
     n = mesh.node_count
     g = sps.coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(n, n))
     return (g + g.T).tocsr()
@@ -122,6 +127,26 @@ def nearest_sample(graph: sps.csr_matrix, samples: np.ndarray) -> np.ndarray:
     lookup = np.full(graph.shape[0], -1, dtype=np.int64)
     lookup[samples] = np.arange(samples.shape[0])
     owner[reached] = lookup[sources[reached]]
+    return owner
+
+
+def nearest_sample_exact(graph: sps.csr_matrix, samples: np.ndarray) -> np.ndarray:
+    """`nearest_sample` with a stated tie rule: of equally near samples, the lowest index.
+
+    (scipy's multi-source Dijkstra gives a tie to whichever sample its heap reaches first: fixed,
+    but not a rule another algorithm can reproduce.) Lengths are whole numbers, so the tie rule
+    rides on the distance: one Dijkstra from a virtual source joined to sample j by length j + 1,
+    over lengths (samples + 1) times longer. `reassignment.NearestSampleField` keeps the same
+    numbers up to date as edges break."""
+    n, S = graph.shape[0], samples.shape[0] + 1
+    g = graph.tocoo()
+    rows = np.concatenate([g.row, np.full(samples.shape[0], n)])
+    cols = np.concatenate([g.col, samples])
+    w = np.concatenate([S * g.data, np.arange(1, S, dtype=float)])
+    key = dijkstra(sps.csr_matrix((w, (rows, cols)), shape=(n + 1, n + 1)), directed=True, indices=n)[:n]
+    owner = np.full(n, -1, dtype=np.int64)
+    reached = np.isfinite(key)
+    owner[reached] = key[reached].astype(np.int64) % S - 1
     return owner
 
 
@@ -204,21 +229,27 @@ class Hierarchy:
 
 
 def _coarsen_pattern(rows, cols, handle_of, count):
-    """Pattern of U^T A U and, for each coarse block, the finer blocks that sum into it."""
+    """The finer blocks that sum into coarse blocks, ordered by coarse block (row-major), then by
+    finer block; and their coarse block keys (row * count + column)."""
     hr, hc = handle_of[rows], handle_of[cols]
     keep = np.flatnonzero((hr >= 0) & (hc >= 0))
     key = hr[keep].astype(np.int64) * count + hc[keep]
     order = np.argsort(key, kind="stable")
-    key_sorted = key[order]
-    unique_keys, first = np.unique(key_sorted, return_index=True)
-    gather_offsets = np.append(first, key_sorted.shape[0]).astype(np.int32)
-    gather_blocks = keep[order].astype(np.int32)
+    return keep[order], key[order]
+
+
+def _gather_pattern(count, blocks, keys):
+    """Pattern of U^T A U from `_coarsen_pattern`'s sorted blocks and keys: (offsets, columns,
+    rows, gather_offsets, gather_blocks)."""
+    first = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]]) if keys.size else np.zeros(0, np.int64)  # sorted: runs
+    unique_keys = keys[first]
+    gather_offsets = np.append(first, keys.shape[0]).astype(np.int32)
     c_rows = (unique_keys // count).astype(np.int32)
     c_cols = (unique_keys % count).astype(np.int32)
     offsets = np.zeros(count + 1, dtype=np.int32)
     np.add.at(offsets, c_rows + 1, 1)
     offsets = np.cumsum(offsets).astype(np.int32)
-    return offsets, c_cols, c_rows, gather_offsets, gather_blocks
+    return offsets, c_cols, c_rows, gather_offsets, blocks.astype(np.int32)
 
 
 def _members(handle_of, count):
@@ -229,7 +260,11 @@ def _members(handle_of, count):
 
 
 def _make_level(count, handle_of, samples, rows, cols) -> CoarseLevel:
-    offsets, c_cols, c_rows, g_off, g_blocks = _coarsen_pattern(rows, cols, handle_of, count)
+    return _level_from_gather(count, handle_of, samples, *_coarsen_pattern(rows, cols, handle_of, count))
+
+
+def _level_from_gather(count, handle_of, samples, blocks, keys) -> CoarseLevel:
+    offsets, c_cols, c_rows, g_off, g_blocks = _gather_pattern(count, blocks, keys)
     m_off, members = _members(handle_of, count)
     return CoarseLevel(count, handle_of.astype(np.int32), offsets, c_cols, c_rows, g_off, g_blocks, m_off, members,
                        np.asarray(samples, dtype=np.int64))
@@ -333,6 +368,8 @@ def rebuild_for_damage(hierarchy: Hierarchy, mesh, fixed_mask: np.ndarray, patte
     damaged = np.asarray(damaged, bool)
     graph = _intact_graph(mesh, damaged)
     _, nearest = _distances(hierarchy.clustering, graph, mesh.vertices)
+    if hierarchy.clustering == "geodesic":  # ties by a rule `reassignment.HandleReassignment` keeps too
+        nearest = lambda samples: nearest_sample_exact(graph, samples)  # noqa: E731
     edges = mesh.edges[~damaged]
     degree = np.bincount(edges.ravel(), minlength=mesh.node_count)
     free = ~fixed_mask & (degree > 0)
@@ -354,16 +391,22 @@ def rebuild_for_damage(hierarchy: Hierarchy, mesh, fixed_mask: np.ndarray, patte
         return s if s is not None and s in set(piece.tolist()) else int(piece[0])
 
     handle_of, level_samples = _split_by_connectivity(owner, edges, np.arange(mesh.node_count), keep_sample)
-    levels = [_make_level(level_samples.shape[0], handle_of, level_samples, pattern.rows, pattern.columns)]
+    first = _make_level(level_samples.shape[0], handle_of, level_samples, pattern.rows, pattern.columns)
+    levels = [first, *_coarser_levels(hierarchy, first, edges, free, lambda k, samples: nearest(samples))]
+    return Hierarchy(grid=hierarchy.grid, levels=levels, homogeneous=hierarchy.homogeneous, clustering=hierarchy.clustering)
 
-    # Deeper levels: group the new finer handles by the kept coarser samples, over intact edges,
-    # then split groups whose handles are not adjacent through intact edges.
-    for old_coarse in hierarchy.levels[1:]:
+
+def _coarser_levels(hierarchy: Hierarchy, first: CoarseLevel, edges: np.ndarray, free: np.ndarray, nearest) -> list:
+    """The levels below `first` after damage: group the new finer handles by the kept coarser
+    samples over the intact `edges`, then split groups whose handles are not adjacent through
+    them. nearest(k, samples): the owner (index into samples) of every node for level k."""
+    levels = [first]
+    for k, old_coarse in enumerate(hierarchy.levels[1:], 1):
         finer = levels[-1]
         coarse_samples = old_coarse.sample_nodes[free[old_coarse.sample_nodes]]
         if coarse_samples.shape[0] == 0:
             coarse_samples = finer.sample_nodes[:1]
-        owner_v = nearest(coarse_samples)
+        owner_v = nearest(k, coarse_samples)
         owner_h = owner_v[finer.sample_nodes]
         missing = owner_h < 0
         owner_h[missing] = coarse_samples.shape[0] + np.arange(int(missing.sum()))
@@ -379,4 +422,4 @@ def rebuild_for_damage(hierarchy: Hierarchy, mesh, fixed_mask: np.ndarray, patte
 
         handle_of_c, samples_c = _split_by_connectivity(owner_h, handle_pairs.reshape(-1, 2), finer.sample_nodes, keep_coarse)
         levels.append(_make_level(samples_c.shape[0], handle_of_c, samples_c, finer.rows, finer.columns))
-    return Hierarchy(grid=hierarchy.grid, levels=levels, homogeneous=hierarchy.homogeneous, clustering=hierarchy.clustering)
+    return levels[1:]

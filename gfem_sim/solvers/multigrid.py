@@ -6,6 +6,7 @@ import warp as wp
 
 from gfem_sim.linalg.hierarchy import build_hierarchy, rebuild_for_damage
 from gfem_sim.linalg.mg_pcg import MultigridPCG
+from gfem_sim.linalg.reassignment import HandleReassignment
 from gfem_sim.linalg.multigrid import PRESETS, GalerkinMultigrid, MultigridOptions
 from gfem_sim.linalg.sparse import count_nonzero
 from gfem_sim.solvers.implicit import SolverImplicit
@@ -21,7 +22,8 @@ class SolverGalerkinMG(SolverImplicit):
         geodesic distance over intact edges and split those a crack cuts through
         (`hierarchy.rebuild_for_damage`), so the coarse levels never glue a crack shut. The
         samples are kept, so this is a reassignment, not a rebuild; it runs only when the
-        damage changed (a one-integer device read per step tells).
+        damage changed (a one-integer device read per step tells), and for geodesic handles
+        redoes only what the broken edges reach (`reassignment.HandleReassignment`).
     options: a `MultigridOptions` or a preset name ("paper", "vcycle", "pcg"); with
         `options.tolerance` each linear solve is CG to that relative residual, preconditioned by
         one symmetric V-cycle per iteration (`linalg.mg_pcg`), counted in last_linear_iterations.
@@ -41,6 +43,9 @@ class SolverGalerkinMG(SolverImplicit):
         self.base_hierarchy = self.hierarchy = build_hierarchy(model.mesh, model.fixed_mask, model.pattern, grid, clustering,
                                                                options.coarsening)
         self.split_handles = split_handles
+        # The crack path: reassignment that redoes only what broken edges reach (geodesic handles).
+        self._reassignment = HandleReassignment(self.base_hierarchy, model.mesh, model.fixed_mask, model.pattern) \
+            if split_handles and clustering == "geodesic" else None
         self.device_coarse = device_coarse
         self._damage_seen = 0
         self._version_seen = 0
@@ -65,7 +70,13 @@ class SolverGalerkinMG(SolverImplicit):
         if count == self._damage_seen:
             return
         model = self.model
-        self.hierarchy = rebuild_for_damage(self.base_hierarchy, model.mesh, model.fixed_mask, model.pattern, state.damage.numpy() != 0)
+        damaged = state.damage.numpy() != 0
+        if count == 0:  # undamaged again (a reset): the hierarchy as built
+            self.hierarchy = self.base_hierarchy
+        elif self._reassignment is not None:
+            self.hierarchy = self._reassignment.update(damaged)
+        else:
+            self.hierarchy = rebuild_for_damage(self.base_hierarchy, model.mesh, model.fixed_mask, model.pattern, damaged)
         self.linear = self._linear_solver(model)
         self.graphs.clear()
         self.graphs_pending.clear()
