@@ -1,15 +1,17 @@
-"""What the accurate default step costs on the CPU, and what issue 18's two changes bought.
+"""What the accurate default step costs on the CPU, and what issue 18's changes bought.
 
     python -m benchmarks.cpu_realtime --resolutions 500,1000,2000 --out docs/results/cpu_realtime.json --png docs/results/cpu_realtime.png
 
 The node's palpation (`gfem bench interactive`'s `palpate`: the block, a 5 mm sphere 3 mm in and
 out, dt 20 ms, the local contact model every step), timed step by step in one process (no
-middleware), in three configurations of the same accurate preset:
+middleware), in four configurations of the same accurate preset:
 
     before       the grid's 50 handles, every kernel launched from Python
     coarsening   the coarsest level capped at a quarter of the unknowns below it (the preset's
                  `coarsening: 4`), launched kernel by kernel
-    default      coarsening and the step replayed as a recorded graph (Warp 1.19's CPU capture)
+    graph        coarsening and the step replayed as a recorded graph (Warp 1.19's CPU capture)
+    default      graph, and the local contact model preconditioned by the step's own V-cycle as
+                 its last Newton iteration left it (`LocalContactSolver.reuse_step_preconditioner`)
 
 Each row also carries its accuracy: the wrench's deviation from the converged run of the same
 scenario (Newton and MG-PCG to 1e-10), as a fraction of its largest force, max and median.
@@ -26,12 +28,14 @@ import numpy as np
 
 from gfem_app.bench.interactive import REFERENCE, force_errors, run_scenario
 import gfem_sim
+from gfem_sim.haptics.local_model import LocalContactSolver
 from gfem_sim.kernels import prepare_kernels
 
-CONFIGS = {  # name: (solver overrides, replay graphs)
-    "before": ({"coarsening": 0.0}, False),
-    "coarsening": ({}, False),
-    "default": ({}, True),
+CONFIGS = {  # name: (solver overrides, replay graphs, the local model on the step's V-cycle)
+    "before": ({"coarsening": 0.0}, False, False),
+    "coarsening": ({}, False, False),
+    "graph": ({}, True, False),
+    "default": ({}, True, True),
 }
 
 
@@ -41,8 +45,12 @@ def run(resolutions, duration: float = 2.0, log=print) -> list[dict]:
     rows = []
     for resolution in resolutions:
         ref = run_scenario("palpate", resolution, device, solver_overrides=REFERENCE, duration=duration)
-        for name, (overrides, graph) in CONFIGS.items():
-            r = run_scenario("palpate", resolution, device, solver_overrides=overrides, duration=duration, graph=graph)
+        for name, (overrides, graph, reuse) in CONFIGS.items():
+            LocalContactSolver.reuse_step_preconditioner = reuse
+            try:
+                r = run_scenario("palpate", resolution, device, solver_overrides=overrides, duration=duration, graph=graph)
+            finally:
+                LocalContactSolver.reuse_step_preconditioner = True
             local = [s["local_model_ms"] for s in r["timeline"]]
             row = {"resolution": str(resolution), "tet_count": r["tet_count"], "config": name, "graph": r["graph"],
                    "coarsening": overrides.get("coarsening", 4.0), "step_ms_median": r["step_ms_median"],
@@ -70,7 +78,7 @@ def write_png(rows, path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.5, 4))
-    for name, marker in zip(CONFIGS, "os^"):
+    for name, marker in zip(CONFIGS, "os^D"):
         mine = [r for r in rows if r["config"] == name]
         ax.plot([r["tet_count"] for r in mine], [r["step_ms_median"] for r in mine], marker=marker, label=name)
     ax.axhline(20.0, color="grey", ls=":", lw=0.8, label="50 Hz (real time)")

@@ -439,3 +439,33 @@ def test_a_stale_model_fades_and_a_new_one_ramps_in():
     h.update(_contact_model(x))
     back = np.array([h.force(x, dt=1e-3)[0][2] for _ in range(60)])
     assert np.abs(np.diff(np.concatenate([[0.0], back]))).max() <= f0 / 50 + 1e-12 and back[-1] == pytest.approx(f0)
+
+
+def test_the_local_model_reuses_the_steps_preconditioner_and_gets_the_same_stiffness(block, monkeypatch):
+    """With the accurate default (its V-cycle is the local model's kind: Chebyshev), the local
+    model preconditions with the step's V-cycle as the step's last Newton iteration prepared it,
+    instead of preparing one for the end-of-step matrix (7-9 ms of a 1k-tet node step on the
+    2-core CPU, docs/node.md). A preconditioner changes how fast CG converges, not what to: the
+    stiffness is the prepared path's and the direct solve's to within the solves' tolerances
+    (asserted 1 %, as the pcg test above; measured below 1e-3)."""
+    scene, model = block
+    solver = scene.make_solver(model)  # preset accurate
+    tool = indentation_tool(scene, "sphere", 0.01, 0.0015)
+    a, b, control = State(model), State(model), Control(model)
+    control.set_tools([tool])
+    for _ in range(10):
+        solver.step(a, b, control, scene.dt)
+        a, b = b, a
+    mg = solver.linear.multigrid
+    prepares = []
+    original = type(mg).prepare
+    monkeypatch.setattr(type(mg), "prepare", lambda self, A: (prepares.append(self), original(self, A))[1])
+    reused = LocalContactSolver(solver)
+    K_reused = reused.stiffness(a, control, scene.dt, warm_start=False).stiffness
+    assert reused.info["converged"] and mg not in prepares, "the step's V-cycle, not prepared again"
+    fresh = LocalContactSolver(solver)
+    fresh.reuse_step_preconditioner = False
+    K_fresh = fresh.stiffness(a, control, scene.dt, warm_start=False).stiffness
+    assert mg in prepares
+    direct = LocalContactSolver(solver).stiffness(a, control, scene.dt, method="direct").stiffness
+    assert _relative_error(K_reused, direct) < 0.01 and _relative_error(K_fresh, direct) < 0.01, (K_reused, K_fresh, direct)

@@ -60,6 +60,9 @@ class LocalContactSolver:
     sweeps = 4
     coarse_iterations = 5
     history = 2
+    reuse_step_preconditioner = True
+    """Precondition with the step's V-cycle as its last Newton iteration left it (the solver's
+    own multigrid, same smoother) instead of preparing one for the end-of-step matrix."""
 
     def __init__(self, solver):
         # The solves need an implicit step's system matrix: an explicit solver gets a PCG solver
@@ -260,12 +263,17 @@ class LocalContactSolver:
         if cg is None or cg.maxiter != max_iterations or cg.tol != tol:
             cg = self._cg = FlexibleCG(model.node_count, model.device, tol=tol, maxiter=max_iterations)
         mg = self._preconditioner()
-        mg.prepare(self.solver.A)
-        smoother = self._smoothers.get(self.smoother)
-        if smoother is None:
-            smoother = self._smoothers[self.smoother] = make_smoother(self.smoother, model)
-        smoother.prepare(self.solver.A)
-        sweeps, coarse = self.sweeps, self.coarse_iterations
+        if self.reuse_step_preconditioner and mg is not self._mg and mg.prepared and mg.options.smoother == self.smoother:
+            # The step's own V-cycle, as its last Newton iteration prepared it: a preconditioner
+            # of a nearby matrix changes how fast CG converges, not what it converges to.
+            smoother, sweeps, coarse = None, mg.options.pre_sweeps, mg.options.coarse_iterations
+        else:
+            mg.prepare(self.solver.A)
+            smoother = self._smoothers.get(self.smoother)
+            if smoother is None:
+                smoother = self._smoothers[self.smoother] = make_smoother(self.smoother, model)
+            smoother.prepare(self.solver.A)
+            sweeps, coarse = self.sweeps, self.coarse_iterations
 
         def vcycle(r, z):
             mg.precondition(self.solver.A, r, z, sweeps, coarse, smoother)

@@ -35,8 +35,9 @@ from scipy.spatial import cKDTree
 
 from gfem_sim.errors import SolverError
 
-__all__ = ["CLUSTERINGS", "DISTANCE_UNIT", "CoarseLevel", "Hierarchy", "build_hierarchy", "coarsest_count", "edge_lengths",
-           "furthest_point_samples", "length_graph", "nearest_sample_exact", "parse_grid", "rebuild_for_damage"]
+__all__ = ["CLUSTERINGS", "DISTANCE_UNIT", "CoarseLevel", "Hierarchy", "build_hierarchy", "coarser_levels", "coarsest_count",
+           "edge_lengths", "furthest_point_samples", "length_graph", "level_from_gather", "make_level", "nearest_sample_exact",
+           "parse_grid", "rebuild_for_damage"]
 
 CLUSTERINGS = ("geodesic", "euclidean")
 """Distances handles are sampled and assigned by: along the mesh (the paper's) or straight-line."""
@@ -259,11 +260,14 @@ def _members(handle_of, count):
     return offsets, order.astype(np.int32)
 
 
-def _make_level(count, handle_of, samples, rows, cols) -> CoarseLevel:
-    return _level_from_gather(count, handle_of, samples, *_coarsen_pattern(rows, cols, handle_of, count))
+def make_level(count, handle_of, samples, rows, cols) -> CoarseLevel:
+    """The coarse level of `count` handles (`handle_of` each finer node or handle, -1: none)
+    over the finer block pattern (rows, cols)."""
+    return level_from_gather(count, handle_of, samples, *_coarsen_pattern(rows, cols, handle_of, count))
 
 
-def _level_from_gather(count, handle_of, samples, blocks, keys) -> CoarseLevel:
+def level_from_gather(count, handle_of, samples, blocks, keys) -> CoarseLevel:
+    """`make_level` from the gather list already sorted (`_coarsen_pattern`'s order)."""
     offsets, c_cols, c_rows, g_off, g_blocks = _gather_pattern(count, blocks, keys)
     m_off, members = _members(handle_of, count)
     return CoarseLevel(count, handle_of.astype(np.int32), offsets, c_cols, c_rows, g_off, g_blocks, m_off, members,
@@ -309,7 +313,7 @@ def build_hierarchy(mesh, fixed_mask: np.ndarray, pattern, grid: str, clustering
             handle_of = np.where(fixed_mask, -1, owner)
         else:
             handle_of = owner[finer_handle_vertex]
-        level = _make_level(count, handle_of, samples, rows, cols)
+        level = make_level(count, handle_of, samples, rows, cols)
         levels.append(level)
         rows, cols = level.rows, level.columns
         finer_nodes = samples
@@ -391,12 +395,12 @@ def rebuild_for_damage(hierarchy: Hierarchy, mesh, fixed_mask: np.ndarray, patte
         return s if s is not None and s in set(piece.tolist()) else int(piece[0])
 
     handle_of, level_samples = _split_by_connectivity(owner, edges, np.arange(mesh.node_count), keep_sample)
-    first = _make_level(level_samples.shape[0], handle_of, level_samples, pattern.rows, pattern.columns)
-    levels = [first, *_coarser_levels(hierarchy, first, edges, free, lambda k, samples: nearest(samples))]
+    first = make_level(level_samples.shape[0], handle_of, level_samples, pattern.rows, pattern.columns)
+    levels = [first, *coarser_levels(hierarchy, first, edges, free, lambda k, samples: nearest(samples))]
     return Hierarchy(grid=hierarchy.grid, levels=levels, homogeneous=hierarchy.homogeneous, clustering=hierarchy.clustering)
 
 
-def _coarser_levels(hierarchy: Hierarchy, first: CoarseLevel, edges: np.ndarray, free: np.ndarray, nearest) -> list:
+def coarser_levels(hierarchy: Hierarchy, first: CoarseLevel, edges: np.ndarray, free: np.ndarray, nearest) -> list:
     """The levels below `first` after damage: group the new finer handles by the kept coarser
     samples over the intact `edges`, then split groups whose handles are not adjacent through
     them. nearest(k, samples): the owner (index into samples) of every node for level k."""
@@ -421,5 +425,5 @@ def _coarser_levels(hierarchy: Hierarchy, first: CoarseLevel, edges: np.ndarray,
             return s if s is not None and s in set(verts.tolist()) else int(verts[0])
 
         handle_of_c, samples_c = _split_by_connectivity(owner_h, handle_pairs.reshape(-1, 2), finer.sample_nodes, keep_coarse)
-        levels.append(_make_level(samples_c.shape[0], handle_of_c, samples_c, finer.rows, finer.columns))
+        levels.append(make_level(samples_c.shape[0], handle_of_c, samples_c, finer.rows, finer.columns))
     return levels[1:]

@@ -284,6 +284,8 @@ class GalerkinMultigrid:
     def __init__(self, model, hierarchy: Hierarchy, options: MultigridOptions = PAPER, chunk: int = 32,
                  device_coarse: bool = True):
         self.model = model
+        self.prepared = False
+        """Whether `prepare` has run: the coarse operators and smoothers hold some matrix's data."""
         self.hierarchy = hierarchy
         self.options = options
         device = model.device
@@ -314,6 +316,7 @@ class GalerkinMultigrid:
     # -- per matrix ----------------------------------------------------------------------------
     def prepare(self, A) -> None:
         """Recompute coarse operators and smoother data for a new fine matrix A."""
+        self.prepared = True
         self.fine_smoother.prepare(A)
         finer_values = None
         for k, lvl in enumerate(self.levels):

@@ -30,7 +30,8 @@ import numpy as np
 import scipy.sparse as sps
 from scipy.sparse.csgraph import connected_components, dijkstra
 
-from gfem_sim.linalg.hierarchy import (CoarseLevel, Hierarchy, _coarser_levels, _level_from_gather, _make_level,
+from gfem_sim.errors import SolverError
+from gfem_sim.linalg.hierarchy import (CoarseLevel, Hierarchy, coarser_levels, level_from_gather, make_level,
                                        edge_lengths, length_graph, nearest_sample_exact)
 
 __all__ = ["HandleReassignment", "NearestSampleField"]
@@ -124,19 +125,28 @@ class HandleReassignment:
     """`rebuild_for_damage`, kept up to date as edges break (see the module docstring).
 
     `update(damaged)` takes the whole damage mask and returns the new `Hierarchy`, or the last
-    one when nothing broke (a mask with fewer broken edges, after a reset, starts over). `last_recomputed` says how many nodes'
-    distances were recomputed, `last_regrouped` how many nodes' pieces were.
+    one when nothing broke (a mask with fewer broken edges, after a reset, starts over).
+    `last_recomputed` says how many nodes' distances were recomputed, `last_regrouped` how many
+    nodes' pieces were.
+
+    Owners are numbered by the level's sample index (then, for fragments no sample reaches, past
+    the samples by their lowest node), so a sample that loses its last edge renumbers nobody.
     """
 
     def __init__(self, hierarchy: Hierarchy, mesh, fixed_mask: np.ndarray, pattern):
         if hierarchy.clustering != "geodesic":
-            raise ValueError(f"incremental reassignment follows geodesic distances; {hierarchy.clustering!r} handles are "
+            raise SolverError(f"incremental reassignment follows geodesic distances; {hierarchy.clustering!r} handles are "
                              "reassigned by hierarchy.rebuild_for_damage")
         self.base = hierarchy
         self.mesh, self.fixed, self.pattern = mesh, np.asarray(fixed_mask, bool), pattern
         self.edges = mesh.edges.astype(np.int64)
         self.lengths = edge_lengths(mesh)
-        n = mesh.node_count
+        self._start()
+
+    def _start(self) -> None:
+        """The intact mesh's state: every field, piece and the level from scratch."""
+        n = self.mesh.node_count
+        hierarchy = self.base
         self.intact = np.ones(self.edges.shape[0], bool)
         self.degree = np.bincount(self.edges.ravel(), minlength=n)
         self.fields = [NearestSampleField(level.sample_nodes, self.edges, self.lengths, n) for level in hierarchy.levels]
@@ -149,16 +159,12 @@ class HandleReassignment:
         return ~self.fixed & (self.degree > 0)
 
     def _level1_owner(self) -> np.ndarray:
-        """Owner per node as `rebuild_for_damage` numbers it: the kept (free) samples in order,
-        then one group per fragment no sample reaches (numbered here by its lowest node; only
-        equality matters to the split)."""
+        """Owner per free node: its nearest sample's index, or for a fragment no sample reaches,
+        the samples' count plus the fragment's lowest node (`rebuild_for_damage` numbers both
+        otherwise; only equality matters to the split)."""
         free = self._free()
         field = self.fields[0]
-        kept = free[field.samples]
-        compact = np.cumsum(kept) - 1
-        owner = field.owner()
-        owner = np.where(owner >= 0, compact[np.maximum(owner, 0)], -1)
-        owner = np.where(free, owner, -1)
+        owner = np.where(free, field.owner(), -1)
         stray = free & (owner < 0)
         if stray.any():
             e = self.edges[self.intact]
@@ -166,7 +172,7 @@ class HandleReassignment:
             _, frag = connected_components(g, directed=False)
             lowest = np.full(owner.size, np.iinfo(np.int64).max)
             np.minimum.at(lowest, frag, np.arange(owner.size))
-            owner[stray] = int(kept.sum()) + lowest[frag[stray]]
+            owner[stray] = field.samples.size + lowest[frag[stray]]
         return owner
 
     def _build_level1(self) -> None:
@@ -189,14 +195,13 @@ class HandleReassignment:
         handle_of = np.where(self.piece >= 0, rank[np.maximum(self.piece, 0)], -1)
         # The sample of a piece: its owner's sample if it holds it, else its lowest node.
         samples = self.piece_lowest[order].copy()
-        field_samples = self.fields[0].samples[self._free()[self.fields[0].samples]]
-        sample_owner = self.owner[field_samples]
-        holds = (sample_owner >= 0) & (sample_owner == np.arange(field_samples.size))
-        s = field_samples[holds]
+        all_samples = self.fields[0].samples
+        kept = np.flatnonzero(self._free()[all_samples])
+        s = all_samples[kept][self.owner[all_samples[kept]] == kept]  # (a free sample is its own nearest)
         samples[handle_of[s]] = s
         previous = getattr(self, "level1", None)
         if previous is None or changed_nodes.all():
-            level = _make_level(order.size, handle_of, samples, self.pattern.rows, self.pattern.columns)
+            level = make_level(order.size, handle_of, samples, self.pattern.rows, self.pattern.columns)
         else:
             level = _merge_gather(previous, handle_of, samples, changed_nodes, self.pattern)
         self.level1 = level
@@ -204,7 +209,7 @@ class HandleReassignment:
     def update(self, damaged: np.ndarray) -> Hierarchy:
         damaged = np.asarray(damaged, bool)
         if np.any(~damaged & ~self.intact):  # edges healed (a reset): start over from the intact mesh
-            self.__init__(self.base, self.mesh, self.fixed, self.pattern)
+            self._start()
         broken = np.flatnonzero(damaged & self.intact)
         if broken.size == 0:
             return self.hierarchy
@@ -249,7 +254,7 @@ class HandleReassignment:
             owner = field.owner()
             return np.where(owner >= 0, (np.cumsum(free[field.samples]) - 1)[np.maximum(owner, 0)], -1)
 
-        levels = [self.level1, *_coarser_levels(self.base, self.level1, self.edges[self.intact], free, nearest)]
+        levels = [self.level1, *coarser_levels(self.base, self.level1, self.edges[self.intact], free, nearest)]
         return Hierarchy(grid=self.base.grid, levels=levels, homogeneous=self.base.homogeneous, clustering=self.base.clustering)
 
 
@@ -276,4 +281,4 @@ def _merge_gather(previous: CoarseLevel, handle_of: np.ndarray, samples: np.ndar
     at = np.searchsorted(kk, mk)
     blocks = np.insert(kept, at, moved)
     keys = np.insert(kk, at, mk) // nb
-    return _level_from_gather(count, handle_of, samples, blocks, keys)
+    return level_from_gather(count, handle_of, samples, blocks, keys)
