@@ -23,13 +23,23 @@ import time
 import numpy as np
 
 
-def crack_increments(mesh, count: int) -> list[np.ndarray]:
-    """Damage masks of a crack across x = middle, growing in y over `count` increments."""
+def crack_plane(mesh) -> float:
+    """x of the crack's plane: a third of an edge off the middle layer of nodes (no node on it)."""
     X, e = mesh.vertices, mesh.edges
-    plane = X[:, 0].mean() + 0.3 * np.median(np.linalg.norm(X[e[:, 1]] - X[e[:, 0]], axis=1))
+    return X[:, 0].mean() + 0.3 * np.median(np.linalg.norm(X[e[:, 1]] - X[e[:, 0]], axis=1))
+
+
+def crack(mesh, fraction: float) -> np.ndarray:
+    """Damage mask of a crack across `crack_plane` over the lowest `fraction` of the body in y."""
+    X, e = mesh.vertices, mesh.edges
+    plane = crack_plane(mesh)
     crosses = (X[e[:, 0], 0] - plane) * (X[e[:, 1], 0] - plane) < 0
-    y0, span = X[:, 1].min(), np.ptp(X[:, 1])
-    return [crosses & (X[e[:, 0], 1] < y0 + (k + 1) / count * span * 1.001) for k in range(count)]
+    return crosses & (X[e[:, 0], 1] < X[:, 1].min() + fraction * np.ptp(X[:, 1]))
+
+
+def crack_increments(mesh, count: int) -> list[np.ndarray]:
+    """The crack growing across the body in `count` equal increments."""
+    return [crack(mesh, (k + 1) / count * 1.001) for k in range(count)]
 
 
 def same_hierarchy(a, b) -> bool:

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy.sparse.csgraph import dijkstra
 
+from benchmarks.reassignment import crack, crack_plane
 from gfem_sim import State
 from gfem_sim.linalg.hierarchy import (CoarseLevel, build_hierarchy, length_graph, nearest_sample_exact,
                                        rebuild_for_damage)
@@ -34,15 +35,6 @@ def models():
     return out
 
 
-def _crack(mesh, fraction):
-    """Edges crossing a plane x = const (a third of an edge off the middle layer of nodes) over the
-    lowest `fraction` of the body in y: a crack that grows as the fraction does."""
-    X, e = mesh.vertices, mesh.edges
-    plane = X[:, 0].mean() + 0.3 * np.median(np.linalg.norm(X[e[:, 1]] - X[e[:, 0]], axis=1))
-    crosses = (X[e[:, 0], 0] - plane) * (X[e[:, 1], 0] - plane) < 0
-    return crosses & (X[e[:, 0], 1] < X[:, 1].min() + fraction * np.ptp(X[:, 1]))
-
-
 def test_the_exact_nearest_sample_is_the_nearest_with_ties_to_the_lowest(models):
     model, hierarchy = models["block"]
     graph = length_graph(model.mesh)
@@ -61,7 +53,7 @@ def test_a_growing_crack_and_scattered_breaks_give_the_full_rebuilds_hierarchy(m
     inc = HandleReassignment(hierarchy, mesh, model.fixed_mask, model.pattern)
     damaged = np.zeros(mesh.edges.shape[0], bool)
     for k, fraction in enumerate((0.15, 0.3, 0.5, 0.75, 1.01)):
-        damaged |= _crack(mesh, fraction)
+        damaged |= crack(mesh, fraction)
         if k % 2:
             damaged |= rng.random(damaged.size) < 0.003  # breaks all over: many handles touched
         assert_same_hierarchy(inc.update(damaged), rebuild_for_damage(hierarchy, mesh, model.fixed_mask, model.pattern, damaged))
@@ -69,8 +61,8 @@ def test_a_growing_crack_and_scattered_breaks_give_the_full_rebuilds_hierarchy(m
             assert 0 < inc.last_recomputed < 0.2 * mesh.node_count, inc.last_recomputed
     # Cut through: no handle has members on both sides (the coarse space does not glue it).
     level = inc.hierarchy.levels[0]
-    X, e = mesh.vertices, mesh.edges
-    side = X[:, 0] > X[:, 0].mean() + 0.3 * np.median(np.linalg.norm(X[e[:, 1]] - X[e[:, 0]], axis=1))
+    X = mesh.vertices
+    side = X[:, 0] > crack_plane(mesh)
 
     def one_side_each(handle_of):
         owned = handle_of >= 0
@@ -112,8 +104,8 @@ def test_healed_edges_start_over():
     model = scene.build_model("cpu")
     hierarchy = build_hierarchy(model.mesh, model.fixed_mask, model.pattern, "50/all")
     inc = HandleReassignment(hierarchy, model.mesh, model.fixed_mask, model.pattern)
-    inc.update(_crack(model.mesh, 0.6))
-    less = _crack(model.mesh, 0.3)
+    inc.update(crack(model.mesh, 0.6))
+    less = crack(model.mesh, 0.3)
     assert_same_hierarchy(inc.update(less), rebuild_for_damage(hierarchy, model.mesh, model.fixed_mask, model.pattern, less))
 
 
@@ -126,7 +118,7 @@ def test_the_multigrid_solver_reassigns_incrementally_after_a_cut():
     assert solver._reassignment is not None
     state = State(model)
     for fraction in (0.4, 0.8):
-        damaged = _crack(model.mesh, fraction)
+        damaged = crack(model.mesh, fraction)
         state.damage.assign(damaged.astype(np.int32))
         state.damage_version += 1
         solver.notify_damage(state)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import cached_property
+
 import warp as wp
 
 from gfem_sim.linalg.hierarchy import build_hierarchy, rebuild_for_damage
@@ -43,15 +45,21 @@ class SolverGalerkinMG(SolverImplicit):
         self.base_hierarchy = self.hierarchy = build_hierarchy(model.mesh, model.fixed_mask, model.pattern, grid, clustering,
                                                                options.coarsening)
         self.split_handles = split_handles
-        # The crack path: reassignment that redoes only what broken edges reach (geodesic handles).
-        self._reassignment = HandleReassignment(self.base_hierarchy, model.mesh, model.fixed_mask, model.pattern) \
-            if split_handles and clustering == "geodesic" else None
         self.device_coarse = device_coarse
         self._damage_seen = 0
         self._version_seen = 0
         self._counter = wp.zeros(1, dtype=wp.int32, device=model.device)
         self.handle_rebuilds = 0
         super().__init__(model, self._linear_solver(model), **kwargs)
+
+    @cached_property
+    def _reassignment(self) -> HandleReassignment | None:
+        """The crack path: a reassignment that redoes only what broken edges reach (geodesic
+        handles), built at the first crack (its set-up is a full Dijkstra: not at start-up)."""
+        model = self.model
+        if not self.split_handles or self.base_hierarchy.clustering != "geodesic":
+            return None
+        return HandleReassignment(self.base_hierarchy, model.mesh, model.fixed_mask, model.pattern)
 
     def _linear_solver(self, model):
         """The paper's fixed V-cycles, or with `options.tolerance` CG preconditioned by one."""
