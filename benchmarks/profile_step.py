@@ -4,7 +4,9 @@
 
 Phases: assemble (element pass + mass + right-hand side), prepare (smoother data and Galerkin
 coarse operators), solve (the V-cycle), and the whole step; plus the coarse CG alone, fused
-(`linalg.FixedIterationCG`) against `warp.optim.linear.cg` at the same iteration count.
+(`linalg.FixedIterationCG`) against `warp.optim.linear.cg` at the same iteration count. With
+`--preset accurate` (MG-PCG), instead of the coarse CG: the parts of one CG iteration (the
+V-cycle, its fine smoothing, one SpMV, the coarsest Cholesky solve and factorisation).
 """
 
 from __future__ import annotations
@@ -100,14 +102,44 @@ def profile(device_name, resolution, grid, preset, repeats):
     if dev.is_cuda:
         out["kernels"] = kernel_times(step, dev, repeats=20)
 
-    coarsest = solver.linear.levels[-1]
-    iters = solver.linear.options.coarse_iterations
-    fused = lambda: solver.linear._cg.solve(coarsest.A, coarsest.smoother.dinv, coarsest.b, coarsest.x)  # noqa: E731
+    mg = getattr(solver.linear, "multigrid", solver.linear)
+    if mg is not solver.linear:  # MG-PCG (preset accurate): what one CG iteration costs, by part
+        out.update(_pcg_parts(solver, mg, dev, repeats))
+        return out
+    coarsest = mg.levels[-1]
+    iters = mg.options.coarse_iterations
+    fused = lambda: mg._cg.solve(coarsest.A, coarsest.smoother.dinv, coarsest.b, coarsest.x)  # noqa: E731
     ref = wpl.cg(coarsest.A, coarsest.b, coarsest.x, tol=0.0, maxiter=iters, check_every=0, use_cuda_graph=False, run=False)
     out["coarse_unknowns"] = 12 * coarsest.count
     out["coarse_cg_fused_ms"] = _timed(fused, dev, repeats)
     out["coarse_cg_warp_ms"] = _timed(lambda: ref(), dev, repeats)
     return out
+
+
+def _pcg_parts(solver, mg, dev, repeats):
+    """One MG-PCG iteration is a fine SpMV, a symmetric V-cycle and a few dot products and axpys;
+    the V-cycle is 2 x pre_sweeps fine smoothing sweeps, the coarse levels and the coarsest
+    (dense Cholesky) solve. Each part timed alone, on the step's last matrix."""
+    import warp as wp
+
+    from gfem_sim.linalg import sparse
+
+    A, sweeps = solver.A, mg.options.pre_sweeps
+    r, z, y = wp.clone(solver.b), wp.zeros_like(solver.b), wp.zeros_like(solver.b)
+    coarsest = mg.levels[-1]
+    parts = {
+        "pcg_newton_iterations": solver.last_newton_iterations,
+        "pcg_cg_iterations": solver.last_linear_iterations,
+        "pcg_vcycle_ms": _timed(lambda: mg.precondition(A, r, z, sweeps), dev, repeats),
+        "pcg_fine_smoothing_ms": _timed(lambda: mg.fine_smoother.smooth(A, r, z, 2 * sweeps), dev, repeats),
+        "pcg_spmv_ms": _timed(lambda: sparse.residual(A, r, z, y), dev, repeats),
+        "pcg_coarsest_solve_ms": _timed(lambda: mg._solve_coarsest(coarsest), dev, repeats),
+        "coarse_unknowns": 12 * coarsest.count,
+        "levels": [lvl.count for lvl in mg.levels],
+    }
+    if mg._dense is not None:
+        parts["pcg_coarsest_factor_ms"] = _timed(lambda: mg._dense.factor(coarsest.A), dev, max(repeats // 10, 3))
+    return parts
 
 
 def main(argv=None):

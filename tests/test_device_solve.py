@@ -42,11 +42,12 @@ def _random_spd_bsr(count, seed, device):
     return A, dense, rows, cols
 
 
+@pytest.mark.parametrize("solve", ["substitution", "inverse"])
 @pytest.mark.parametrize("method", ["single_block", "right_looking"])
 @pytest.mark.parametrize("count", [1, 7, 50])  # 12 rows (one padded tile), 84 (three tiles), 600 (the default coarse grid)
-def test_device_cholesky_equals_numpy(device, count, method):
+def test_device_cholesky_equals_numpy(device, count, method, solve):
     A, dense, rows, cols = _random_spd_bsr(count, count, device)
-    chol = DeviceCholesky(rows, cols, count, device, relative_shift=0.0, method=method)
+    chol = DeviceCholesky(rows, cols, count, device, relative_shift=0.0, method=method, solve=solve)
     chol.factor(A)
     L = chol.L.numpy()
     expected = np.linalg.cholesky(dense)
@@ -57,6 +58,11 @@ def test_device_cholesky_equals_numpy(device, count, method):
     chol.solve(wp.array(b, dtype=vec12d, device=device), x)
     reference = np.linalg.solve(dense, b.ravel())
     assert np.abs(x.numpy().ravel() - reference).max() <= ROUND_OFF * np.abs(reference).max() * np.linalg.cond(dense)
+    if solve == "inverse":  # formed as L^-T L^-1: the inverse and symmetric, to round-off
+        inverse = chol.inverse.numpy()[:12 * count, :12 * count]
+        expected_inverse = np.linalg.inv(dense)
+        assert np.abs(inverse - expected_inverse).max() <= ROUND_OFF * np.abs(expected_inverse).max() * np.linalg.cond(dense)
+        assert np.abs(inverse - inverse.T).max() <= ROUND_OFF * np.abs(inverse).max()
 
 
 def test_device_cholesky_of_a_galerkin_operator_equals_lapack(device):
@@ -101,6 +107,25 @@ def test_device_loop_gives_the_host_loops_iterates(newton_system):
         assert cg.last_residual() == pytest.approx(info["residual"], rel=1e-9)
         assert np.abs(on_device.numpy() - host.numpy()).max() <= 1e-12 * np.abs(host.numpy()).max()
     assert info["converged"] and 3 < info["iterations"] < 200
+
+
+def test_the_coarse_inverse_preconditions_as_the_substitutions_do(newton_system):
+    """MG-PCG with the coarsest solve by A^-1 (the GPU's default) iterates as with the triangular
+    substitutions (the CPU's): same iteration count, same solution to round-off."""
+    model, A, b, multigrid = newton_system
+    results = []
+    for coarse_inverse in (False, True):
+        mg = GalerkinMultigrid(model, multigrid.hierarchy, multigrid.options, coarse_inverse=coarse_inverse)
+        assert (mg._dense.inverse is not None) == coarse_inverse
+        solver = MultigridPCG(model, mg)
+        solver.prepare(A)
+        solver.reset_counts()
+        x = wp.zeros_like(b)
+        solver.solve(A, b, x)
+        results.append((solver.counts(), x.numpy()))
+    (counts0, x0), (counts1, x1) = results
+    assert counts0 == counts1 and counts0[1]
+    assert np.abs(x1 - x0).max() <= 1e-12 * np.abs(x0).max()
 
 
 def test_captured_solve_replays_with_new_data_and_counts(newton_system, device):

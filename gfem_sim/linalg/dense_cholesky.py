@@ -13,6 +13,12 @@ fast as LAPACK's cho_factor for the 600 x 600 coarse matrix (18 against 17 ms on
 idle), gives the same result on every x86-64 CPU, and starts no BLAS threads to compete with the
 node's (`benchmarks/dense_cholesky.py`).
 
+On a GPU the substitutions are the slow part: one thread block walks the tiles in turn, 0.74 ms
+a solve for 600 rows on an H200, every MG-PCG iteration (80 % of its V-cycle). With
+`solve="inverse"` the factorisation also forms A^-1 = L^-T L^-1 (L^-1 one block column per
+thread block, then the product one tile per thread block), and a solve is one dense
+matrix-vector product, each row in its own thread (docs/tradeoff.md measures both).
+
 cuSolverDx/cuBLASDx (libmathdx) are turned off for this module: Warp's cooperative fallback
 needs no link-time step, so the kernels precompile for sm_90 on a machine without a GPU, and at
 these sizes the factorisation is a small part of a step (docs/tradeoff.md measures it).
@@ -25,7 +31,7 @@ import warp as wp
 
 from gfem_sim.errors import SolverError
 
-__all__ = ["BLOCK", "METHODS", "DeviceCholesky"]
+__all__ = ["BLOCK", "METHODS", "SOLVES", "DeviceCholesky"]
 
 wp.set_module_options({"enable_backward": False, "enable_mathdx_gemm": False, "enable_mathdx_solver": False})
 
@@ -35,6 +41,9 @@ _THREADS = 128
 METHODS = ("single_block", "right_looking")
 """`factor`'s algorithms: one thread block, left-looking (one launch); or right-looking, one block
 column per three launches with the trailing update spread over thread blocks."""
+SOLVES = ("substitution", "inverse")
+"""`solve`'s algorithms: forward and backward substitution with L (one thread block); or a product
+with A^-1, formed by `factor`."""
 
 
 @wp.kernel
@@ -149,6 +158,51 @@ def _solve(L: wp.array2d(dtype=wp.float64), b: wp.array2d(dtype=wp.float64), y: 
 
 
 @wp.kernel
+def _invert_lower(L: wp.array2d(dtype=wp.float64), identity_column: wp.array2d(dtype=wp.float64), W: wp.array2d(dtype=wp.float64)):
+    """W = L^-1, one block column j per thread block: row tile by row tile from the diagonal down,
+    L_ii W_ij = E_ij - sum_{j<=k<i} L_ik W_kj (E: the identity, `identity_column` = [I; 0])."""
+    c, _lane = wp.tid()
+    n = L.shape[0]
+    j = c * BLOCK
+    for i in range(j, n, BLOCK):
+        rhs = wp.tile_load(identity_column, shape=(BLOCK, BLOCK), offset=(i - j, 0), storage="shared")
+        for k in range(j, i, BLOCK):
+            wp.tile_matmul(wp.tile_load(L, shape=(BLOCK, BLOCK), offset=(i, k)), wp.tile_load(W, shape=(BLOCK, BLOCK), offset=(k, j)),
+                           rhs, alpha=wp.float64(-1.0))
+        wp.tile_lower_solve_inplace(wp.tile_load(L, shape=(BLOCK, BLOCK), offset=(i, i)), rhs)
+        wp.tile_store(W, rhs, offset=(i, j))
+
+
+@wp.kernel
+def _gram_lower(W: wp.array2d(dtype=wp.float64), inverse: wp.array2d(dtype=wp.float64)):
+    """inverse = W^T W for W lower triangular, one tile (i, j) on or below the diagonal per thread
+    block: the sum of W_ki^T W_kj over the row tiles k from i down, stored with its transpose."""
+    ti, tj, _lane = wp.tid()
+    if tj <= ti:
+        n = W.shape[0]
+        i = ti * BLOCK
+        j = tj * BLOCK
+        acc = wp.tile_zeros(shape=(BLOCK, BLOCK), dtype=wp.float64, storage="shared")
+        for k in range(i, n, BLOCK):
+            w_ki = wp.tile_load(W, shape=(BLOCK, BLOCK), offset=(k, i))
+            wp.tile_matmul(wp.tile_transpose(w_ki), wp.tile_load(W, shape=(BLOCK, BLOCK), offset=(k, j)), acc)
+        wp.tile_store(inverse, acc, offset=(i, j))
+        if tj < ti:
+            wp.tile_store(inverse, wp.tile_transpose(acc), offset=(j, i))
+
+
+@wp.kernel
+def _apply_inverse(inverse: wp.array2d(dtype=wp.float64), n: int, b: wp.array2d(dtype=wp.float64), x: wp.array2d(dtype=wp.float64)):
+    """x = A^-1 b on the n real rows, one row per thread; A^-1 is symmetric, so row i's thread reads
+    column i (neighbouring threads, neighbouring addresses)."""
+    i = wp.tid()
+    s = wp.float64(0.0)
+    for k in range(n):
+        s += inverse[k, i] * b[k // 12, k % 12]
+    x[i // 12, i % 12] = s
+
+
+@wp.kernel
 def _gather_rhs(b: wp.array2d(dtype=wp.float64), column: wp.array2d(dtype=wp.float64)):
     i, k = wp.tid()
     column[12 * i + k, 0] = b[i, k]
@@ -174,12 +228,14 @@ class DeviceCholesky:
     """
 
     def __init__(self, rows: np.ndarray, columns: np.ndarray, count: int, device, relative_shift: float = 1e-12,
-                 method: str = "single_block"):
+                 method: str = "single_block", solve: str = "substitution"):
         if count < 1:
             raise SolverError(f"a dense Cholesky needs at least one block row, got {count}")
         if method not in METHODS:
             raise SolverError(f"dense Cholesky method is {method!r}; allowed: {', '.join(METHODS)}")
-        self.method = method
+        if solve not in SOLVES:
+            raise SolverError(f"dense Cholesky solve is {solve!r}; allowed: {', '.join(SOLVES)}")
+        self.method, self.solve_method = method, solve
         self.count, self.device = int(count), device
         self.size = 12 * self.count
         """Rows of the matrix (12 per handle); `padded` rounds them up to a multiple of BLOCK."""
@@ -195,6 +251,12 @@ class DeviceCholesky:
         self._b = wp.zeros((self.padded, 1), dtype=wp.float64, device=device)
         self._y = wp.zeros_like(self._b)
         self._x = wp.zeros_like(self._b)
+        self.inverse = None
+        """A^-1 of the shifted, padded matrix (solve "inverse" only), formed by `factor`."""
+        if solve == "inverse":
+            self._W = wp.zeros_like(self.dense)  # L^-1; its upper triangle stays zero
+            self.inverse = wp.zeros_like(self.dense)
+            self._identity_column = wp.array(np.eye(self.padded, BLOCK), dtype=wp.float64, device=device)
 
     def factor(self, A) -> None:
         """Factor the BSR matrix A (its pattern: the rows and columns given at construction)."""
@@ -206,10 +268,18 @@ class DeviceCholesky:
         wp.launch(_bsr_to_dense, dim=nnz * 144, inputs=[self._rows, self._columns, A.values.view(wp.float64)],
                   outputs=[self.dense, self._diag_max], device=self.device)
         wp.launch(_shift_and_pad, dim=self.padded, inputs=[self.size, self.relative_shift, self._diag_max], outputs=[self.dense], device=self.device)
+        tiles = self.padded // BLOCK
         if self.method == "single_block":
             wp.launch_tiled(_factor, dim=[1], inputs=[self.dense], outputs=[self.L], block_dim=_THREADS, device=self.device)
-            return
-        tiles = self.padded // BLOCK
+        else:
+            self._factor_right_looking(tiles)
+        if self.inverse is not None:
+            wp.launch_tiled(_invert_lower, dim=[tiles], inputs=[self.L, self._identity_column], outputs=[self._W],
+                            block_dim=_THREADS, device=self.device)
+            wp.launch_tiled(_gram_lower, dim=[tiles, tiles], inputs=[self._W], outputs=[self.inverse], block_dim=_THREADS,
+                            device=self.device)
+
+    def _factor_right_looking(self, tiles: int) -> None:
         for c in range(tiles):  # self.dense is overwritten with the trailing updates
             k = c * BLOCK
             wp.launch_tiled(_factor_diagonal, dim=[1], inputs=[self.dense, k], outputs=[self.L], block_dim=_THREADS, device=self.device)
@@ -221,6 +291,10 @@ class DeviceCholesky:
 
     def solve(self, b, x) -> None:
         """x = A^-1 b with the last factorisation; b, x: (count,) vec12d (padding rows stay zero)."""
+        if self.inverse is not None:
+            wp.launch(_apply_inverse, dim=self.size, inputs=[self.inverse, self.size, b.view(wp.float64)], outputs=[x.view(wp.float64)],
+                      device=self.device)
+            return
         wp.launch(_gather_rhs, dim=(self.count, 12), inputs=[b.view(wp.float64)], outputs=[self._b], device=self.device)
         wp.launch_tiled(_solve, dim=[1], inputs=[self.L, self._b, self._y], outputs=[self._x], block_dim=_THREADS, device=self.device)
         wp.launch(_scatter_solution, dim=(self.count, 12), inputs=[self._x], outputs=[x.view(wp.float64)], device=self.device)

@@ -282,7 +282,7 @@ class GalerkinMultigrid:
     name = "multigrid"
 
     def __init__(self, model, hierarchy: Hierarchy, options: MultigridOptions = PAPER, chunk: int = 32,
-                 device_coarse: bool = True):
+                 device_coarse: bool = True, coarse_inverse: bool | None = None):
         self.model = model
         self.prepared = False
         """Whether `prepare` has run: the coarse operators and smoothers hold some matrix's data."""
@@ -309,7 +309,13 @@ class GalerkinMultigrid:
             # One thread block is fastest on the CPU (24.6 against 28.8 ms for 600 rows); on a GPU
             # the right-looking variant spreads each trailing update over the SMs.
             method = "right_looking" if device.is_cuda else "single_block"
-            self._dense = DeviceCholesky(coarse.rows, coarse.columns, coarse.count, device, method=method)
+            # coarse_inverse (default: on a GPU): solve by a product with A^-1, formed at each
+            # factorisation. On an H200 a 600-row solve by substitution is 0.74 ms, 80 % of a V-cycle;
+            # on the CPU forming A^-1 costs more than the substitutions it saves.
+            if coarse_inverse is None:
+                coarse_inverse = device.is_cuda
+            self._dense = DeviceCholesky(coarse.rows, coarse.columns, coarse.count, device, method=method,
+                                         solve="inverse" if coarse_inverse else "substitution")
         self.capturable = options.coarse_solver == "cg" or self._dense is not None
         """Whether prepare and solve only launch device work (CUDA-graph safe)."""
 
