@@ -2,6 +2,8 @@
 without them, on the same scene, solver and motion.
 
     python -m benchmarks.instrument_cost --resolution 5k --out docs/results/instrument_cost_cpu.json
+    python -m benchmarks.instrument_cost --png docs/results/instrument_cost.png \
+        --from-json "CPU=docs/results/instrument_cost_cpu.json" "H200=docs/results/instrument_cost_35k_h200.json"
 
 Configurations (block scene, the node's default solver: the scene's, preset accurate, dt 20 ms,
 a fresh local contact model every step, as the node runs):
@@ -75,6 +77,39 @@ def run(scene, device, config, steps, dt):
 CONFIGS = ("sphere mu 0", "sphere mu 0.3", "grasper mu 0", "grasper mu 0.8", "grasper + blade")
 
 
+def write_png(results, path) -> None:
+    """One bar chart per result (CPU, GPU): each configuration's step, its local models' share
+    hatched, the ratio to the one-tool baseline above the bar."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(results), figsize=(5.2 * len(results), 3.6), squeeze=False)
+    for ax, (title, result) in zip(axes[0], results):
+        rows = result["rows"]
+        # A shared CPU: the process's CPU time is the cost (a wait for a core is not); on a GPU
+        # the host threads spin while they wait, so the wall clock is.
+        cpu = not result["device"].startswith("cuda")
+        key = "step_cpu_ms_median" if cpu else "step_ms_median"
+        x = np.arange(len(rows))
+        steps = [r[key] for r in rows]
+        ax.bar(x, steps, color="tab:blue", label="step, " + ("CPU time" if cpu else "wall clock"))
+        if not cpu:
+            ax.bar(x, [r["local_model_ms_median"] for r in rows], color="none", edgecolor="white", hatch="//",
+                   label="of it, local models")
+        for xi, r, h in zip(x, rows, steps):
+            ax.text(xi, h, f"x{h / steps[0]:.2f}", ha="center", va="bottom", fontsize=8)
+        ax.set_xticks(x, [r["config"] for r in rows], rotation=25, ha="right", fontsize=8)
+        ax.set_ylim(0, 1.3 * max(steps))  # room for the legend above the bars
+        ax.set_ylabel("ms per step")
+        ax.set_title(f"{title}: block {result['tets']} tets", fontsize=9)
+        ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--resolution", default="5k")
@@ -83,7 +118,18 @@ def main(argv=None) -> int:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--out", default=None, help="write the rows as JSON here")
+    ap.add_argument("--png", default=None, help="draw the rows (and those of --from-json) as bars here")
+    ap.add_argument("--from-json", nargs="+", metavar="TITLE=JSON", default=None,
+                    help="draw earlier results instead of measuring (e.g. 'CPU=docs/results/instrument_cost_cpu.json')")
     args = ap.parse_args(argv)
+    if args.from_json:
+        results = []
+        for item in args.from_json:
+            title, _, path = item.partition("=")
+            with open(path) as fh:
+                results.append((title, json.load(fh)))
+        write_png(results, args.png or "instrument_cost.png")
+        return 0
     device = gfem_sim.init(args.device)
     scene = gfem_sim.load_scene("block", resolution=args.resolution)
     best = {}
@@ -105,6 +151,8 @@ def main(argv=None) -> int:
     if args.out:
         with open(args.out, "w") as fh:
             json.dump(result, fh, indent=1)
+    if args.png:
+        write_png([(str(device), result)], args.png)
     return 0
 
 
