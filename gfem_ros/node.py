@@ -111,7 +111,7 @@ class GfemNode(Node):
         self._local_ms = deque(maxlen=1000)
         self._latency_ms = deque(maxlen=5000)
         self._last_report = None
-        self._sim_rate = FixedRate(p["rate_hz"])
+        self._sim_rate = FixedRate(p["rate_hz"], catch_up=p["catch_up_steps"])
         # Where the counters of this run start (the first step, then each reset): (monotonic time,
         # sim deadline misses, haptic ticks, haptic deadline misses) then. None before the first step.
         self._epoch = None
@@ -432,6 +432,7 @@ class GfemNode(Node):
         ratio on /diagnostics compares numbers of the same run. Input and output message counts
         stay totals since start-up."""
         self._epoch = epoch
+        self._sim_rate.restart(epoch[0])  # the new run's simulated time starts with this step: no old lateness to make up
         for window in (self._step_ms, self._local_ms, self._latency_ms):
             window.clear()
         for key in ("rollbacks", "unrecovered_steps", "non_finite_steps", "cut_edges", "cuts_missed"):
