@@ -235,7 +235,7 @@ class DeviceCholesky:
             raise SolverError(f"dense Cholesky method is {method!r}; allowed: {', '.join(METHODS)}")
         if solve not in SOLVES:
             raise SolverError(f"dense Cholesky solve is {solve!r}; allowed: {', '.join(SOLVES)}")
-        self.method, self.solve_method = method, solve
+        self.method = method
         self.count, self.device = int(count), device
         self.size = 12 * self.count
         """Rows of the matrix (12 per handle); `padded` rounds them up to a multiple of BLOCK."""

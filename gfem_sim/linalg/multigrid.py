@@ -310,8 +310,8 @@ class GalerkinMultigrid:
             # the right-looking variant spreads each trailing update over the SMs.
             method = "right_looking" if device.is_cuda else "single_block"
             # coarse_inverse (default: on a GPU): solve by a product with A^-1, formed at each
-            # factorisation. On an H200 a 600-row solve by substitution is 0.74 ms, 80 % of a V-cycle;
-            # on the CPU forming A^-1 costs more than the substitutions it saves.
+            # factorisation. On a GPU the substitutions, one thread block walking the tiles, were
+            # most of a V-cycle (docs/tradeoff.md); on the CPU forming A^-1 costs more than they do.
             if coarse_inverse is None:
                 coarse_inverse = device.is_cuda
             self._dense = DeviceCholesky(coarse.rows, coarse.columns, coarse.count, device, method=method,
