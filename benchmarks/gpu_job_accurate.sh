@@ -5,7 +5,7 @@
 # MG-PCG to 1e-10 on the device) in the same run; the node's interactive step; the instruments'
 # cost. PART selects one device call (<= 10 min each, most important first, so a call cut short
 # by the device budget keeps what ran):
-#   s1  the cuda tests, the coarse Cholesky (substitution against the inverse), where one MG-PCG
+#   s1  the cuda tests (the device solve; the step, in contact and with a cut, against the CPU's), the coarse Cholesky (substitution against the inverse), where one MG-PCG
 #       iteration's time goes (35k, 160k), one-step rows at 35k, the 160k hanging sphere against
 #       PCG and VBD (trajectory chart), one-step rows at 160k
 #   s2  the interactive step at 35k (palpate, cut, tear), trajectory charts at 35k (block press,
@@ -24,6 +24,8 @@ case "$PART" in
   s1)
     GFEM_TEST_DEVICE=cuda timeout 60 python3 -m pytest -q -p no:cacheprovider tests/test_device_solve.py 2>&1 \
       | quiet | tail -n 25 | tee "$OUT/pytest_cuda.txt"
+    timeout 120 python3 -m pytest -q -p no:cacheprovider tests/test_solver.py tests/test_contact.py -k cuda 2>&1 \
+      | quiet | tail -n 15 | tee "$OUT/pytest_cuda_vs_cpu.txt"
     timeout 40 python3 -m benchmarks.dense_cholesky --device cuda --counts 50,200 --out "$OUT/dense_cholesky_gpu.json" 2>&1 | quiet | tail -n 8
     timeout 70 python3 -m benchmarks.profile_step --device cuda --resolutions 35k,160k --grids 50/all --preset accurate \
       --repeats 30 --out "$OUT/profile_accurate_gpu.json" 2>&1 | quiet | tail -n 3 | cut -c 1-600

@@ -372,11 +372,14 @@ def test_non_finite_model_fades_out():
 
 
 @pytest.mark.skipif(not __import__("warp").is_cuda_available(), reason="needs a CUDA device; CI has none (run on the H100 with the GPU job)")
-def test_node_step_on_cuda_matches_cpu():
+@pytest.mark.parametrize("cut", [False, True])
+def test_node_step_on_cuda_matches_cpu(cut):
     """The node's step in contact on cuda (captured step and contact V-cycle, pinned host
     copies, checks reduced on the device) renders the CPU's force and local model: the force to
     1e-8 of its peak (float64; only the order of atomic sums differs), the stiffness to twice the
-    pcg's stiffness tolerance (each device's is within it of the exact one)."""
+    pcg's stiffness tolerance (each device's is within it of the exact one). With `cut`, a 4 cm
+    line is cut 1.5 cm beside the tool at step 15, in contact: the same edges on both devices,
+    the hierarchy reassigned and the graphs re-made on each."""
     from gfem_sim import motions
     from gfem_sim.simulation import Simulation, device_tool
 
@@ -384,15 +387,19 @@ def test_node_step_on_cuda_matches_cpu():
     runs = {}
     for dev in ("cpu", "cuda:0"):
         sim = Simulation(scene, dev, tool=device_tool(scene, "sphere", 0.005, 0.5), solver_overrides={"newton_iterations": 2}, dt=0.02)
-        forces, stiffness = [], []
+        forces, stiffness, cut_edges = [], [], 0
         for k in range(30):  # into contact (from 0.4 s) and 3 mm down
             sim.set_tool_pose(motions.position("palpate", 0.02 * (k + 1)), [0.0, 0.0, 0.0, 1.0])
+            if cut and k == 15:
+                sim.cut([[-0.02, 0.015, 0.001], [0.02, 0.015, 0.001]])
             report = sim.step()
             assert not report.rolled_back
+            cut_edges += report.cut_edges
             forces.append(report.force)
             stiffness.append(sim.local_model.stiffness)
-        runs[dev] = np.array(forces), np.array(stiffness), sim.local_solver.stiffness_tol
-    (f_cpu, k_cpu, tol), (f_gpu, k_gpu, _) = runs["cpu"], runs["cuda:0"]
+        runs[dev] = np.array(forces), np.array(stiffness), sim.local_solver.stiffness_tol, cut_edges
+    (f_cpu, k_cpu, tol, cut_cpu), (f_gpu, k_gpu, _, cut_gpu) = runs["cpu"], runs["cuda:0"]
+    assert cut_gpu == cut_cpu and (cut_cpu > 0) == cut
     assert np.abs(f_cpu[:, 2]).max() > 0.05  # in contact
     assert np.abs(f_gpu - f_cpu).max() <= 1e-8 * np.abs(f_cpu).max()
     touching = np.abs(k_cpu).reshape(len(k_cpu), -1).max(axis=1) > 0
