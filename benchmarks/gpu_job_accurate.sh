@@ -8,9 +8,10 @@
 #   s1  the cuda tests (the device solve; the step, in contact and with a cut, against the CPU's), the coarse Cholesky (substitution against the inverse), where one MG-PCG
 #       iteration's time goes (35k, 160k), one-step rows at 35k, the 160k hanging sphere against
 #       PCG and VBD (trajectory chart), one-step rows at 160k
-#   s2  the interactive step at 35k (palpate, cut, tear), trajectory charts at 35k (block press,
+#   s2  cut and tear at 35k (the interactive step), trajectory charts at 35k (block press,
 #       cantilever), the instruments' cost at 35k, the node's step by phase, the 35k hanging
-#       sphere with VBD, the interactive palpation at 160k
+#       sphere with VBD
+#   s4  cut and tear at 160k (the interactive step; palpate ran on 2026-12-22)
 set -u
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-out}
@@ -41,7 +42,8 @@ case "$PART" in
       --device cuda --out "$OUT/onestep_160k_gpu.json" --markdown "$OUT/onestep_160k_gpu.md" 2>&1 | quiet | tail -n 8
     ;;
   s2)
-    timeout 100 python3 -m gfem_app.bench interactive --scenarios palpate,cut,tear --resolution 35k --device cuda \
+    # cut and tear at 35k ran past 100 s on the H200 (each scenario also runs its converged reference)
+    timeout 240 python3 -m gfem_app.bench interactive --scenarios cut,tear --resolution 35k --device cuda \
       --out "$OUT/interactive_35k_gpu.json" --markdown "$OUT/interactive_35k_gpu.md" --png "$OUT/interactive_35k_gpu.png" 2>&1 | quiet | tail -n 8
     for scene in block cantilever; do
       timeout 70 python3 -m gfem_app.bench tradeoff --scene $scene --resolution 35k --steps 20 --reference mg_pcg_converged \
@@ -57,7 +59,9 @@ case "$PART" in
       --reference mg_pcg_converged --configs mg,mg_accurate,mg_pcg2,pcg50,pcg200$VBD --device cuda --out "$OUT/tradeoff_hanging_sphere_35k_gpu.json" \
       --csv "$OUT/tradeoff_hanging_sphere_35k_gpu.csv" --png "$OUT/tradeoff_hanging_sphere_35k_gpu.png" \
       --markdown "$OUT/tradeoff_hanging_sphere_35k_gpu.md" 2>&1 | quiet | tail -n 8
-    timeout 150 python3 -m gfem_app.bench interactive --scenarios palpate --resolution 160k --device cuda \
+    ;;
+  s4)  # cut and tear at 160k: more than 280 s on the H200, a call of their own
+    timeout 590 python3 -m gfem_app.bench interactive --scenarios tear,cut --resolution 160k --device cuda \
       --out "$OUT/interactive_160k_gpu.json" --markdown "$OUT/interactive_160k_gpu.md" --png "$OUT/interactive_160k_gpu.png" 2>&1 | quiet | tail -n 8
     ;;
   s3)
