@@ -12,7 +12,7 @@ gfem:
     tolerance: 0.0  # read-only
     contact_smoothing: 0.5  # read-only
     rate_hz: 100.0
-    catch_up_steps: 5  # read-only
+    catch_up_steps: 0  # read-only
     haptic_rate_hz: 1000.0
     mesh_publish_hz: 30.0
     marker_hz: 5.0

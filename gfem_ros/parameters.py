@@ -48,9 +48,9 @@ SPECS = [
          (0.0, 0.5), read_only=True),
     Spec("contact_smoothing", 0.5, "contact stiffness ramps in over this many element sizes", (0.01, 5.0), read_only=True),
     Spec("rate_hz", 100.0, "simulation steps per second; dt = 1 / rate_hz (real time)", (1.0, 2000.0)),
-    Spec("catch_up_steps", 5, "after a slow step, late steps run at once while the simulation is at most this many "
-         "steps behind (simulated time stays wall time); further behind it restarts its schedule (0: always)", (0, 1000),
-         read_only=True),
+    Spec("catch_up_steps", 0, "after a slow step, late steps run at once while the simulation is at most this many "
+         "steps behind (simulated time stays wall time; it takes CPU time the haptic renderer may need); further "
+         "behind it restarts its schedule (0: always)", (0, 1000), read_only=True),
     Spec("haptic_rate_hz", 1000.0, "tool/contact_wrench rate, from the local contact model", (10.0, 5000.0)),
     Spec("mesh_publish_hz", 30.0, "surface_points rate (0: off)", (0.0, 240.0)),
     Spec("marker_hz", 5.0, "surface_marker rate for RViz (0: off)", (0.0, 60.0)),
