@@ -289,6 +289,9 @@ def test_a_session_with_reset_cuts_anchors_rollbacks_and_changes_replays_exactly
         wait_for(lambda: node.sim.steps >= k + n, 60, f"{n} more steps")
 
     try:
+        # The tool in contact first: the renderer process, which takes the device's poses for the
+        # step, may start after a diverging step has already been rolled back on a loaded machine.
+        wait_for(lambda: any(abs(m.wrench.force.z) > 0.0 for _, m in list(dev.wrenches)), 90, "the tool in contact")
         wait_for(lambda: node.stats["rollbacks"] > 0, 90, "a rollback")
         V = node.sim.model.mesh.vertices
         corner = V[np.argmax(V[:, 0] - V[:, 1] + 10 * V[:, 2])]  # a top-face node at x > 0, y < 0
