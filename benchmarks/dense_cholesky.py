@@ -94,7 +94,7 @@ def main() -> int:
         for method in METHODS:
             for solve in SOLVES:
                 rows.append(bench(count, device, method, solve))
-            print(json.dumps(rows[-1]), file=sys.stderr)
+                print(json.dumps(rows[-1]), file=sys.stderr)
     if args.out:
         with open(args.out, "w") as f:
             json.dump(rows, f, indent=2)
